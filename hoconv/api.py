@@ -1,0 +1,122 @@
+"""The Python API for pipelines; the CLI is a thin layer over these functions."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from .asset import Asset, atomic_output
+from .errors import InputError, UnsupportedFormat, UsageError
+from .plugin import get_plugin_manager
+from .rig import list_rigs, load_rig  # noqa: F401  (re-exported)
+
+
+def _formats():
+    out = []
+    for infos in get_plugin_manager().hook.hoconv_asset_formats():
+        out.extend(infos or [])
+    return out
+
+
+def _exts(kind: str) -> str:
+    exts = sorted({e for f in _formats() if getattr(f, kind) for e in f.extensions})
+    return ", ".join(exts)
+
+
+def read(path, **options) -> Asset:
+    """Read an asset with the first reader plugin that handles its type."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError("no such file", path)
+    asset = get_plugin_manager().hook.hoconv_read_asset(path=path, options=options)
+    if asset is None:
+        raise UnsupportedFormat(f"unsupported file type {path.suffix or '(none)'!r} (readable: {_exts('can_read')})", path)
+    return asset
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _check_output(out: Path, src: Path | None, in_place: bool):
+    if src is not None and not in_place and (_same_file(out, src) or out.resolve() == src.resolve()):
+        raise UsageError("output is the input file; refusing to overwrite it (use --in-place)", out)
+    if out.is_dir():
+        raise UsageError("output is a directory", out)
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError("output folder does not exist", out)
+    if not any(out.suffix.lower() in f.extensions for f in _formats() if f.can_write):
+        raise UnsupportedFormat(f"cannot write {out.suffix or '(no extension)'!r} files (writable: {_exts('can_write')})", out)
+
+
+def write(asset: Asset, path, *, in_place: bool = False, **options) -> Path:
+    """Write ``asset`` to ``path`` atomically (temp file + rename); refuses to overwrite the file
+    the asset was read from unless ``in_place``."""
+    path = Path(path)
+    _check_output(path, asset.path, in_place)
+    with atomic_output(path) as tmp:
+        ok = get_plugin_manager().hook.hoconv_write_asset(asset=asset, path=tmp, options=options)
+        if not ok:
+            raise UnsupportedFormat(f"no writer plugin can write a {asset.format} asset as {path.suffix!r}", path)
+    return path
+
+
+def copy(src, dst, *, in_place: bool = False, **options) -> Path:
+    """Read ``src`` and write it to ``dst`` unchanged (format by extension)."""
+    src, dst = Path(src), Path(dst)
+    _check_output(dst, src, in_place)
+    return write(read(src, **options), dst, in_place=in_place, **options)
+
+
+def inspect(path) -> dict:
+    """A JSON-ready summary of an asset: nodes, animations with durations, skins, hoconv tags."""
+    return read(path).summary()
+
+
+def new_asset(format: str = "gltf") -> Asset:
+    asset = get_plugin_manager().hook.hoconv_new_asset(format=format, options={})
+    if asset is None:
+        raise UsageError(f"no plugin creates {format} assets")
+    return asset
+
+
+def rig_rom(rig, out, *, fps: float = 30.0, seconds_per_dof: float = 1.0) -> dict:
+    """Write a range-of-motion clip of ``rig`` (a name, file or HandRig) to ``out``.
+    Returns the clip's description (duration, frames, segments)."""
+    from . import __version__
+    from .rom import rom_motion
+
+    rig = load_rig(rig)
+    motion, segments = rom_motion(rig, fps=fps, seconds_per_dof=seconds_per_dof)
+    info = {"rig": rig.name, "side": rig.side, "frames": len(motion.times),
+            "duration": float(motion.times[-1]), "segments": segments}
+    asset = new_asset(Path(out).suffix.lower().lstrip(".") if Path(out).suffix.lower() in (".usd", ".usda", ".usdc", ".usdz") else "gltf")
+    asset = asset.with_hand(rig, motion, animation=f"{rig.name}_rom",
+                            extras={"version": __version__, "rom": {k: info[k] for k in ("frames", "duration", "segments")}})
+    write(asset, out)
+    return info
+
+
+def preview(path, out, *, frames: int = 8, size=(320, 240)) -> Path:
+    """Render a contact sheet PNG of ``frames`` evenly spaced frames of the animated asset."""
+    out = Path(out)
+    if out.suffix.lower() != ".png":
+        raise UsageError("preview output must be a .png file", out)
+    if frames < 1:
+        raise UsageError("--frames must be at least 1")
+    asset = read(path)
+    with atomic_output(out) as tmp:
+        ok = get_plugin_manager().hook.hoconv_render_preview(
+            asset=asset, out_path=tmp, options={"frames": int(frames), "size": tuple(size)})
+        if not ok:
+            raise UnsupportedFormat(f"no preview plugin renders {asset.format} assets", path)
+    return out
+
+
+def convert(src, dst, **options):
+    """Object animation in, same asset with a synthesised hand out (arrives with synthesis)."""
+    raise UsageError("convert is not available yet: hand synthesis has not landed in this version "
+                     "(use 'hoconv copy', 'inspect', 'rigs', 'rig rom', 'preview')")

@@ -1,0 +1,177 @@
+"""Command line: parse, read, run, write. All work happens in :mod:`hoconv.api`.
+
+Exit status: 0 ok, 2 bad input or usage (one-line message, no traceback unless -v), 1 internal
+error.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import traceback
+
+from . import __version__, api
+from .errors import HoconvError
+from .progress import QUIET
+
+COMMANDS = ("convert", "copy", "inspect", "plugins", "rigs", "rig", "preview")
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def _common() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                   help="more output; tracebacks on errors")
+    p.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                   help="no progress or informational output")
+    p.add_argument("--json", action="store_true", default=argparse.SUPPRESS,
+                   help="machine-readable JSON on stdout")
+    return p
+
+
+def build_parser() -> argparse.ArgumentParser:
+    common = _common()
+    p = _Parser(prog="hoconv", parents=[common],
+                description="Add a data-driven hand animation to an object-animation asset. "
+                            "'hoconv IN OUT' is short for 'hoconv convert IN OUT'.")
+    p.add_argument("--version", action="version", version=f"hoconv {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+
+    c = sub.add_parser("convert", parents=[common], help="object animation in, same asset with a hand out")
+    c.add_argument("input")
+    c.add_argument("output")
+    c.add_argument("--in-place", action="store_true", help="allow OUT to be IN")
+
+    c = sub.add_parser("copy", parents=[common], help="lossless round trip (format by OUT's extension)")
+    c.add_argument("input")
+    c.add_argument("output")
+    c.add_argument("--in-place", action="store_true", help="allow OUT to be IN")
+
+    c = sub.add_parser("inspect", parents=[common], help="nodes, animations, durations, skins, hoconv tags")
+    c.add_argument("file")
+
+    sub.add_parser("plugins", parents=[common], help="list plugins with version and hooks")
+    sub.add_parser("rigs", parents=[common], help="list hand rigs")
+
+    r = sub.add_parser("rig", parents=[common], help="rig tools")
+    rsub = r.add_subparsers(dest="rig_command", metavar="RIGCOMMAND", parser_class=_Parser, required=True)
+    rom = rsub.add_parser("rom", parents=[common], help="write a range-of-motion clip of a rig")
+    rom.add_argument("rig", help="rig name (see 'hoconv rigs') or a skinned .glb")
+    rom.add_argument("output")
+    rom.add_argument("--fps", type=float, default=30.0)
+    rom.add_argument("--seconds-per-dof", type=float, default=1.0)
+
+    pv = sub.add_parser("preview", parents=[common], help="contact sheet PNG of an animated asset")
+    pv.add_argument("file")
+    pv.add_argument("-o", "--output", required=True, help="PNG to write")
+    pv.add_argument("--frames", type=int, default=8)
+    pv.add_argument("--size", default="320x240", help="size of one frame, WxH")
+    return p
+
+
+def _emit(args, data, text: str):
+    if getattr(args, "json", False):
+        print(json.dumps(data, indent=2, sort_keys=False, default=str))
+    elif not getattr(args, "quiet", False) and text:
+        print(text)
+
+
+def _fmt_inspect(s: dict) -> str:
+    lines = [f"{s['file']}: glTF {s['version']}" + (f", generator {s['generator']}" if s.get("generator") else ""),
+             f"  scenes {s['scenes']}, nodes {len(s['nodes'])}, meshes {len(s['meshes'])}, "
+             f"materials {s['materials']}, images {s['images']}, skins {len(s['skins'])}, "
+             f"animations {len(s['animations'])}"]
+    if s["extensionsUsed"]:
+        lines.append(f"  extensions: {', '.join(s['extensionsUsed'])}")
+    lines.append("  nodes:")
+    for n in s["nodes"]:
+        bits = [f"{k} {n[k]}" for k in ("mesh", "skin", "camera") if k in n]
+        if "hoconv" in n:
+            bits.append(f"hoconv {json.dumps(n['hoconv'], sort_keys=True)}")
+        depth, p = 0, n["parent"]
+        while p is not None:
+            depth += 1
+            p = s["nodes"][p]["parent"]
+        lines.append(f"    {'  ' * depth}{n['name']}" + (f"  ({', '.join(bits)})" if bits else ""))
+    for a in s["animations"]:
+        lines.append(f"  animation {a['name']!r}: {a['start']:.3f}-{a['end']:.3f} s ({a['duration']:.3f} s), "
+                     f"{a['channels']} channels, {'/'.join(a['interpolations'])}")
+    for k in s["skins"]:
+        lines.append(f"  skin {k['name']!r}: {k['joints']} joints")
+    for o in s["objects"]:
+        lines.append(f"  hoconv object: node {o['node']!r} -> {o.get('object')!r}")
+    if s.get("hoconv"):
+        lines.append(f"  hoconv record: {json.dumps(s['hoconv'], sort_keys=True)[:300]}")
+    return "\n".join(lines)
+
+
+def run(args) -> int:
+    cmd = args.command
+    if cmd == "convert":
+        info = api.convert(args.input, args.output, in_place=args.in_place)
+        _emit(args, info, f"wrote {args.output}")
+    elif cmd == "copy":
+        api.copy(args.input, args.output, in_place=args.in_place)
+        _emit(args, {"input": args.input, "output": args.output}, f"wrote {args.output}")
+    elif cmd == "inspect":
+        s = api.inspect(args.file)
+        _emit(args, s, _fmt_inspect(s))
+    elif cmd == "plugins":
+        from .plugin import describe_plugins
+        ps = describe_plugins()
+        _emit(args, ps, "\n".join(f"{p['name']:<12} {p['version']:<8} {p['module']:<28} {', '.join(p['hooks'])}"
+                                  for p in ps))
+    elif cmd == "rigs":
+        rigs = [e.as_dict() for e in api.list_rigs()]
+        _emit(args, rigs, "\n".join(f"{r['name']:<16} {r['side']:<6} {r['file']}  {r['description']}" for r in rigs))
+    elif cmd == "rig":
+        info = api.rig_rom(args.rig, args.output, fps=args.fps, seconds_per_dof=args.seconds_per_dof)
+        _emit(args, info, f"wrote {args.output}: {info['frames']} frames, {info['duration']:.2f} s")
+    elif cmd == "preview":
+        try:
+            w, h = (int(x) for x in args.size.lower().split("x"))
+        except ValueError:
+            raise HoconvError(f"--size {args.size!r} is not WxH")
+        api.preview(args.file, args.output, frames=args.frames, size=(w, h))
+        _emit(args, {"output": args.output}, f"wrote {args.output}")
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    # the bare form 'hoconv IN OUT' is 'convert'
+    positional = [a for a in argv if not a.startswith("-")]
+    if positional and positional[0] not in COMMANDS:
+        argv.insert(argv.index(positional[0]), "convert")
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    verbose = getattr(args, "verbose", False)
+    QUIET[0] = getattr(args, "quiet", False)
+    try:
+        return run(args)
+    except HoconvError as e:
+        if verbose:
+            traceback.print_exc()
+        print(f"hoconv: {e}", file=sys.stderr)
+        return e.exit_code
+    except KeyboardInterrupt:
+        print("hoconv: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+    except Exception as e:  # a bug: say so briefly
+        if verbose:
+            traceback.print_exc()
+        print(f"hoconv: internal error: {type(e).__name__}: {e} (rerun with -v for a traceback)", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

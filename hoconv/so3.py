@@ -1,0 +1,181 @@
+"""Rotation conversions, all in one place.
+
+Quaternions are unit quaternions in **xyzw** order (glTF's and scipy's) unless a name says
+otherwise (USD's ``GfQuatf`` is wxyz: use :func:`xyzw_to_wxyz` / :func:`wxyz_to_xyzw`).
+Every function takes arrays of any leading shape ``(..., 4)`` / ``(..., 3, 3)`` / ``(..., 4, 4)``.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "normalize", "multiply", "conjugate", "rotate", "slerp", "continuous", "from_matrix",
+    "to_matrix", "from_axis_angle", "to_axis_angle", "angle_between", "mirror_x",
+    "xyzw_to_wxyz", "wxyz_to_xyzw", "compose", "decompose", "identity",
+]
+
+_EPS = 1e-12
+
+
+def identity(shape=()) -> np.ndarray:
+    """(..., 4) identity quaternions."""
+    q = np.zeros(tuple(np.atleast_1d(shape)) + (4,) if shape != () else (4,))
+    q[..., 3] = 1.0
+    return q
+
+
+def normalize(q) -> np.ndarray:
+    """(..., 4) unit quaternions; a zero quaternion becomes the identity."""
+    q = np.asarray(q, dtype=np.float64)
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    out = np.where(n > _EPS, q / np.maximum(n, _EPS), 0.0)
+    out[..., 3] = np.where(n[..., 0] > _EPS, out[..., 3], 1.0)
+    return out
+
+
+def multiply(a, b) -> np.ndarray:
+    """(..., 4) Hamilton product a*b (apply b first, then a)."""
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack([
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+        aw * bw - ax * bx - ay * by - az * bz,
+    ], axis=-1)
+
+
+def conjugate(q) -> np.ndarray:
+    """(..., 4) inverse of unit quaternions."""
+    q = np.array(q, dtype=np.float64)
+    q[..., :3] *= -1.0
+    return q
+
+
+def rotate(q, v) -> np.ndarray:
+    """(..., 3) vectors v rotated by quaternions q."""
+    q = np.asarray(q, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    u = q[..., :3]
+    w = q[..., 3:4]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def continuous(q, axis: int = 0) -> np.ndarray:
+    """Flip signs along ``axis`` so consecutive quaternions have a non-negative dot product."""
+    q = np.array(q, dtype=np.float64)
+    q = np.moveaxis(q, axis, 0)
+    if len(q) > 1:
+        dots = np.sum(q[1:] * q[:-1], axis=-1)
+        flips = np.cumprod(np.where(dots < 0.0, -1.0, 1.0), axis=0)
+        q[1:] *= flips[..., None]
+    return np.moveaxis(q, 0, axis)
+
+
+def slerp(a, b, t) -> np.ndarray:
+    """(..., 4) spherical interpolation from a (t=0) to b (t=1) along the shorter arc."""
+    a = normalize(a)
+    b = normalize(b)
+    t = np.asarray(t, dtype=np.float64)[..., None]
+    dot = np.sum(a * b, axis=-1, keepdims=True)
+    b = np.where(dot < 0.0, -b, b)
+    dot = np.abs(dot)
+    theta = np.arccos(np.clip(dot, -1.0, 1.0))
+    sin_theta = np.sin(theta)
+    small = sin_theta < 1e-6
+    safe = np.where(small, 1.0, sin_theta)
+    wa = np.where(small, 1.0 - t, np.sin((1.0 - t) * theta) / safe)
+    wb = np.where(small, t, np.sin(t * theta) / safe)
+    return normalize(wa * a + wb * b)
+
+
+def from_matrix(m) -> np.ndarray:
+    """(..., 4) quaternions from (..., 3, 3) rotation matrices (or the upper 3x3 of 4x4)."""
+    m = np.asarray(m, dtype=np.float64)[..., :3, :3]
+    shape = m.shape[:-2]
+    q = Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat()
+    q = np.where(q[:, 3:4] < 0.0, -q, q)  # canonical: w >= 0
+    return q.reshape(shape + (4,))
+
+
+def to_matrix(q) -> np.ndarray:
+    """(..., 3, 3) rotation matrices from quaternions."""
+    q = normalize(q)
+    shape = q.shape[:-1]
+    return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(shape + (3, 3))
+
+
+def from_axis_angle(axis, angle) -> np.ndarray:
+    """(..., 4) rotation by ``angle`` radians about unit ``axis`` (broadcast)."""
+    axis = np.asarray(axis, dtype=np.float64)
+    axis = axis / np.maximum(np.linalg.norm(axis, axis=-1, keepdims=True), _EPS)
+    half = 0.5 * np.asarray(angle, dtype=np.float64)[..., None]
+    return np.concatenate([axis * np.sin(half), np.cos(half)], axis=-1)
+
+
+def to_axis_angle(q) -> tuple[np.ndarray, np.ndarray]:
+    """(axis (..., 3), angle (...)) with angle in [0, pi]."""
+    q = normalize(q)
+    q = np.where(q[..., 3:4] < 0.0, -q, q)
+    s = np.linalg.norm(q[..., :3], axis=-1)
+    angle = 2.0 * np.arctan2(s, q[..., 3])
+    axis = np.where(s[..., None] > _EPS, q[..., :3] / np.maximum(s, _EPS)[..., None],
+                    np.array([1.0, 0.0, 0.0]))
+    return axis, angle
+
+
+def angle_between(a, b) -> np.ndarray:
+    """(...) rotation angle in radians between orientations a and b."""
+    d = np.abs(np.sum(normalize(a) * normalize(b), axis=-1))
+    return 2.0 * np.arccos(np.clip(d, 0.0, 1.0))
+
+
+def mirror_x(q) -> np.ndarray:
+    """Quaternions conjugated by the reflection x -> -x (right hand <-> left hand)."""
+    q = np.array(q, dtype=np.float64)
+    q[..., 1] *= -1.0
+    q[..., 2] *= -1.0
+    return q
+
+
+def xyzw_to_wxyz(q) -> np.ndarray:
+    """(..., 4) reorder xyzw -> wxyz (USD)."""
+    q = np.asarray(q)
+    return np.concatenate([q[..., 3:4], q[..., :3]], axis=-1)
+
+
+def wxyz_to_xyzw(q) -> np.ndarray:
+    """(..., 4) reorder wxyz (USD) -> xyzw."""
+    q = np.asarray(q)
+    return np.concatenate([q[..., 1:4], q[..., 0:1]], axis=-1)
+
+
+def compose(t, q, s=None) -> np.ndarray:
+    """(..., 4, 4) matrices T * R * S from translations (..., 3), quaternions (..., 4), scales."""
+    t = np.asarray(t, dtype=np.float64)
+    q = np.asarray(q, dtype=np.float64)
+    shape = np.broadcast_shapes(t.shape[:-1], q.shape[:-1])
+    m = np.zeros(shape + (4, 4))
+    r = to_matrix(np.broadcast_to(q, shape + (4,)))
+    if s is not None:
+        r = r * np.asarray(s, dtype=np.float64)[..., None, :]
+    m[..., :3, :3] = r
+    m[..., :3, 3] = t
+    m[..., 3, 3] = 1.0
+    return m
+
+
+def decompose(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(t (..., 3), q (..., 4), s (..., 3)) from affine (..., 4, 4) matrices without shear."""
+    m = np.asarray(m, dtype=np.float64)
+    t = m[..., :3, 3].copy()
+    r = m[..., :3, :3]
+    s = np.linalg.norm(r, axis=-2)
+    det = np.linalg.det(r)
+    s[..., 0] = np.where(det < 0.0, -s[..., 0], s[..., 0])
+    r = r / np.where(np.abs(s) > _EPS, s, 1.0)[..., None, :]
+    return t, from_matrix(r), s

@@ -45,7 +45,8 @@ class Asset(abc.ABC):
 
     @abc.abstractmethod
     def tagged_objects(self) -> list[tuple[str, dict]]:
-        """``[(node_name, hoconv_tag_dict)]`` for every node whose extras hold a ``hoconv`` dict."""
+        """``[(node_name, tag)]`` for every node whose extras (USD: customData) ``hoconv`` dict
+        names an ``object`` (DESIGN.md section 5)."""
 
     @abc.abstractmethod
     def animation_names(self) -> list[str]:

@@ -42,7 +42,7 @@ class GltfAsset(Asset):
         out = []
         for i, n in enumerate(self._nodes()):
             tag = (n.get("extras") or {}).get("hoconv") if isinstance(n.get("extras"), dict) else None
-            if isinstance(tag, dict):
+            if isinstance(tag, dict) and "object" in tag:
                 out.append((n.get("name", f"#{i}"), tag))
         return out
 

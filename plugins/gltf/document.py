@@ -576,9 +576,9 @@ def _merged_for_glb(doc: GltfDocument) -> tuple[dict, bytes | None]:
         parts.append(data)
         size += len(data)
     for v in tree.get("bufferViews", []):
-        v["byteOffset"] = offsets[v["buffer"]] + v.get("byteOffset", 0)
-        if v["byteOffset"] == 0:
-            del v["byteOffset"]
+        off = offsets[v["buffer"]] + v.get("byteOffset", 0)
+        if off or "byteOffset" in v:
+            v["byteOffset"] = off
         v["buffer"] = 0
     for i in sorted(doc.external_images):
         data = doc.external_images[i]

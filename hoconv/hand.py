@@ -91,8 +91,8 @@ class Dof:
         return f"{self.joint}.{self.kind}"
 
 
-def _ro(a) -> np.ndarray:
-    a = np.array(a, dtype=np.float64)
+def _ro(a, dtype=np.float64) -> np.ndarray:
+    a = np.array(a, dtype=dtype)
     a.setflags(write=False)
     return a
 
@@ -122,9 +122,10 @@ class HandRig:
     meta: dict = field(default_factory=dict, compare=False)
 
     def __post_init__(self):
-        for name in ("rest_translations", "rest_rotations", "vertices", "faces", "skin_joints",
-                     "skin_weights", "tip_normals"):
+        for name in ("rest_translations", "rest_rotations", "vertices", "skin_weights", "tip_normals"):
             object.__setattr__(self, name, _ro(getattr(self, name)))
+        for name in ("faces", "skin_joints"):
+            object.__setattr__(self, name, _ro(getattr(self, name), np.int64))
         if self.side not in ("right", "left"):
             raise ValueError(f"rig {self.name}: side must be 'right' or 'left', not {self.side!r}")
 

@@ -57,7 +57,7 @@ def load_rig(spec, *, joint_map: str | None = None, side: str | None = None):
             rig = entries[spec].loader()
         elif Path(spec).suffix.lower() in (".glb", ".gltf"):
             from hoconv_plugins.rigs.loader import load_user_rig
-            rig = load_user_rig(Path(spec), joint_map=joint_map)
+            rig = load_user_rig(Path(spec), joint_map=joint_map, side=side)
         else:
             raise RigError(f"unknown rig {spec!r} (known: {', '.join(sorted(entries))}; or give a .glb/.gltf file)")
     if side and side != rig.side:

@@ -8,17 +8,23 @@ from .hand import FINGERS, JOINT_INDEX, HandMotion
 
 
 def _sweep(lo: float, hi: float, n: int) -> np.ndarray:
-    """0 -> lo -> hi -> 0 over n frames with eased segments (no velocity jumps at the ends)."""
+    """(n,) 0 -> lo -> hi -> 0 with eased segments; the limits fall exactly on frames."""
     keys = np.array([0.0, lo, hi, 0.0])
     span = np.abs(np.diff(keys))
-    if span.sum() == 0:
-        return np.zeros(n)
-    cum = np.concatenate([[0.0], np.cumsum(span)]) / span.sum()
-    u = np.linspace(0.0, 1.0, n)
-    seg = np.clip(np.searchsorted(cum, u, side="right") - 1, 0, 2)
-    w = np.where(span[seg] > 0, (u - cum[seg]) / np.maximum(cum[seg + 1] - cum[seg], 1e-12), 0.0)
-    w = 0.5 - 0.5 * np.cos(np.pi * np.clip(w, 0, 1))
-    return keys[seg] + w * (keys[seg + 1] - keys[seg])
+    out = np.zeros(n)
+    if span.sum() == 0 or n < 4:
+        return out
+    counts = np.where(span > 0, np.maximum(1, np.round(span / span.sum() * (n - 1))), 0).astype(int)
+    counts[int(np.argmax(counts))] += (n - 1) - counts.sum()
+    k = 1
+    for seg in range(3):
+        if counts[seg] == 0:
+            continue
+        u = np.arange(1, counts[seg] + 1) / counts[seg]
+        w = 0.5 - 0.5 * np.cos(np.pi * u)
+        out[k:k + counts[seg]] = keys[seg] + w * (keys[seg + 1] - keys[seg])
+        k += counts[seg]
+    return out
 
 
 def rom_motion(rig, fps: float = 30.0, seconds_per_dof: float = 1.0) -> tuple[HandMotion, list[dict]]:

@@ -57,9 +57,10 @@ def animated_cube(path: Path | None = None, *, interpolation: str = "LINEAR", un
     return doc
 
 
-def rich_asset(dirpath: Path) -> Path:
+def rich_asset(dirpath: Path, vendor_extension: bool = False) -> Path:
     """A .gltf with external .bin buffers (two of them), an external PNG image, a texture, a
-    material, a camera, two scenes, a sparse accessor, a skin and extras everywhere."""
+    material, a camera, two scenes, a sparse accessor, a skin and extras everywhere; with
+    ``vendor_extension`` also an unknown extension (so a GLB copy cannot renumber buffers)."""
     dirpath = Path(dirpath)
     dirpath.mkdir(parents=True, exist_ok=True)
     v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0]], dtype=np.float32)
@@ -138,6 +139,8 @@ def rich_asset(dirpath: Path) -> Path:
         "animations": [{"name": "bend", "samplers": [{"input": 7, "output": 8}],
                         "channels": [{"sampler": 0, "target": {"node": 3, "path": "rotation"}}]}],
     }
+    if not vendor_extension:
+        del gl["extensionsUsed"], gl["extensions"], gl["nodes"][3]["extensions"]
     out = dirpath / "rich.gltf"
     out.write_text(json.dumps(gl, indent=1))
     return out

@@ -66,6 +66,21 @@ def test_external_buffers_images_sparse_scenes(tmp_path):
     assert vals.tolist() == [[0, 0, 0], [0, 0, 0.5], [0, 0, 0], [0, 0, 0.25]]
 
 
+def test_unknown_extension_keeps_buffer_indices_in_glb(tmp_path):
+    """An unknown extension might refer to buffers by index: the GLB keeps every buffer where it
+    was (others embedded as data URIs) instead of merging them."""
+    src = rich_asset(tmp_path / "src", vendor_extension=True)
+    out = tmp_path / "rich.glb"
+    hoconv.copy(src, out)
+    assert_lossless(src, out)
+    tree = raw_json(out)
+    assert len(tree["buffers"]) == 2 and "uri" not in tree["buffers"][0]
+    assert tree["buffers"][1]["uri"].startswith("data:application/octet-stream;base64,")
+    assert tree["images"][0]["uri"].startswith("data:image/png;base64,")
+    assert tree["extensions"] == {"VENDOR_unknown_thing": {"table": [[1, 2], [3, 4]]}}
+    assert tree["nodes"][3]["extensions"] == {"VENDOR_unknown_thing": {"n": 1}}
+
+
 def test_gltf_to_gltf_with_external_resources(tmp_path):
     src = rich_asset(tmp_path / "src")
     out = tmp_path / "o.gltf"

@@ -203,14 +203,29 @@ def _parse_json(raw: bytes, path, what: str) -> dict:
     if text.startswith("\ufeff"):
         text = text[1:]
     try:
-        tree = json.loads(text, parse_constant=_reject_constant)
+        tree = json.loads(text, parse_constant=_reject_constant, parse_float=_finite_float)
+    except RecursionError:
+        _fail(path, f"{what} is not usable JSON: nested too deeply")
     except ValueError as e:
         msg = e.msg if isinstance(e, json.JSONDecodeError) else str(e)
         where = f" at line {e.lineno} column {e.colno}" if isinstance(e, json.JSONDecodeError) else ""
         _fail(path, f"{what} is not valid JSON: {msg}{where}")
     if not isinstance(tree, dict):
         _fail(path, f"{what} is not a JSON object")
+    try:  # strings must be encodable (a lone surrogate such as "\ud800" is not)
+        json.dumps(tree, ensure_ascii=False).encode("utf-8")
+    except UnicodeEncodeError:
+        _fail(path, f"{what} is not valid JSON text: a string holds a lone surrogate (\\ud800-\\udfff)")
+    except RecursionError:
+        _fail(path, f"{what} is not usable JSON: nested too deeply")
     return tree
+
+
+def _finite_float(s: str) -> float:
+    v = float(s)
+    if not math.isfinite(v):
+        raise ValueError(f"number {s} is out of range")
+    return v
 
 
 def load(path: Path) -> GltfDocument:
@@ -237,6 +252,7 @@ def load(path: Path) -> GltfDocument:
         tree = _parse_json(data, path, "glTF JSON")
     doc = GltfDocument(tree, [], {}, path)
     _check_asset(tree, path)
+    check_types(tree, path)
     _load_buffers(doc, bin_chunk, path)
     validate(doc, path)
     return doc
@@ -307,13 +323,17 @@ def _resolve_uri(uri: str, path: Path, what: str) -> bytes:
     rel = urllib.parse.unquote(parsed.path)
     if rel.startswith("/") or (len(rel) > 1 and rel[1] == ":"):
         _fail(path, f"{what} refers to absolute path {uri!r}: only paths inside the file's folder are read")
-    base = path.parent.resolve()
-    target = (base / rel).resolve()
-    if target != base and base not in target.parents:
-        _fail(path, f"{what} refers to {uri!r}, which is outside the file's folder")
-    if not target.is_file():
-        _fail(path, f"{what} refers to {uri!r}, which does not exist")
-    return target.read_bytes()
+    try:
+        base = path.parent.resolve()
+        target = (base / rel).resolve()
+        if target != base and base not in target.parents:
+            _fail(path, f"{what} refers to {uri!r}, which is outside the file's folder")
+        if not target.is_file():
+            _fail(path, f"{what} refers to {uri!r}, which does not exist")
+        return target.read_bytes()
+    except (OSError, ValueError) as e:
+        reason = getattr(e, "strerror", None) or str(e)
+        _fail(path, f"{what} refers to {uri!r}, which cannot be read: {reason}")
 
 
 def _load_buffers(doc: GltfDocument, bin_chunk: bytes | None, path):
@@ -346,6 +366,126 @@ def _load_buffers(doc: GltfDocument, bin_chunk: bytes | None, path):
 # ---------------------------------------------------------------------------------------------
 # validation of what hoconv relies on (the Khronos validator does the rest)
 # ---------------------------------------------------------------------------------------------
+def _is_int(v) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _want(path, where: str, v, kind: str):
+    ok = {
+        "object": lambda: isinstance(v, dict),
+        "list": lambda: isinstance(v, list),
+        "string": lambda: isinstance(v, str),
+        "bool": lambda: isinstance(v, bool),
+        "int>=0": lambda: _is_int(v) and v >= 0,
+        "int list": lambda: isinstance(v, list) and all(_is_int(x) for x in v),
+        "string list": lambda: isinstance(v, list) and all(isinstance(x, str) for x in v),
+        "number list": lambda: isinstance(v, list) and bool(v) and all(_is_num(x) for x in v),
+        "object list": lambda: isinstance(v, list) and all(isinstance(x, dict) for x in v),
+    }[kind]()
+    if not ok and kind == "object list" and isinstance(v, list):
+        i = next(i for i, x in enumerate(v) if not isinstance(x, dict))
+        _fail(path, f"{where}[{i}] must be an object, not {_short_json(v[i])}")
+    if not ok:
+        _fail(path, f"{where} must be {'an' if kind[0] in 'aeiou' else 'a'} {kind}, not {_short_json(v)}")
+
+
+def _short_json(v) -> str:
+    try:
+        text = json.dumps(v)
+    except (TypeError, ValueError):
+        text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+# (collection, {property: kind}) for the properties hoconv reads; kinds as in _want
+_SHAPES = {
+    "scenes": {"nodes": "int list", "name": "string"},
+    "nodes": {"children": "int list", "name": "string", "mesh": "int>=0", "skin": "int>=0",
+              "camera": "int>=0", "weights": "number list"},
+    "meshes": {"primitives": "object list", "name": "string"},
+    "skins": {"joints": "int list", "name": "string", "skeleton": "int>=0", "inverseBindMatrices": "int>=0"},
+    "animations": {"channels": "object list", "samplers": "object list", "name": "string"},
+    "accessors": {"bufferView": "int>=0", "byteOffset": "int>=0", "componentType": "int>=0",
+                  "type": "string", "count": "int>=0", "normalized": "bool", "min": "number list",
+                  "max": "number list", "sparse": "object", "name": "string"},
+    "bufferViews": {"buffer": "int>=0", "byteOffset": "int>=0", "byteLength": "int>=0",
+                    "byteStride": "int>=0", "name": "string"},
+    "buffers": {"byteLength": "int>=0", "uri": "string", "name": "string"},
+    "images": {"uri": "string", "bufferView": "int>=0", "mimeType": "string", "name": "string"},
+    "textures": {"source": "int>=0", "sampler": "int>=0", "name": "string"},
+    "materials": {"pbrMetallicRoughness": "object", "normalTexture": "object",
+                  "occlusionTexture": "object", "emissiveTexture": "object", "name": "string"},
+    "cameras": {"name": "string"},
+    "samplers": {"name": "string"},
+}
+
+
+def check_types(tree: dict, path=None):
+    """Check the JSON types of every property hoconv reads (so no bad type reaches the code)."""
+    for key in ("extensionsUsed", "extensionsRequired"):
+        if key in tree:
+            _want(path, key, tree[key], "string list")
+    if "scene" in tree:
+        _want(path, "scene", tree["scene"], "int>=0")
+    for coll, shape in _SHAPES.items():
+        items = tree.get(coll)
+        if items is None:
+            continue
+        if not isinstance(items, list):
+            _fail(path, f"'{coll}' is not a list")
+        for i, item in enumerate(items):
+            if not isinstance(item, dict):
+                _fail(path, f"{coll}[{i}] is not an object")
+            for prop, kind in shape.items():
+                if prop in item:
+                    _want(path, f"{coll}[{i}].{prop}", item[prop], kind)
+    for i, m in enumerate(tree.get("meshes", [])):
+        for k, p in enumerate(m.get("primitives", [])):
+            where = f"meshes[{i}].primitives[{k}]"
+            for prop, kind in (("attributes", "object"), ("indices", "int>=0"), ("material", "int>=0"),
+                               ("mode", "int>=0"), ("targets", "object list")):
+                if prop in p:
+                    _want(path, f"{where}.{prop}", p[prop], kind)
+            for name, acc in (p.get("attributes") or {}).items():
+                _want(path, f"{where}.attributes.{name}", acc, "int>=0")
+            for q, target in enumerate(p.get("targets", [])):
+                for name, acc in target.items():
+                    _want(path, f"{where}.targets[{q}].{name}", acc, "int>=0")
+    for i, a in enumerate(tree.get("accessors", [])):
+        sp = a.get("sparse")
+        if sp is None:
+            continue
+        _want(path, f"accessors[{i}].sparse.count", sp.get("count"), "int>=0")
+        for part in ("indices", "values"):
+            where = f"accessors[{i}].sparse.{part}"
+            _want(path, where, sp.get(part), "object")
+            for prop in ("bufferView", "byteOffset", "componentType"):
+                if prop in sp[part]:
+                    _want(path, f"{where}.{prop}", sp[part][prop], "int>=0")
+    for i, an in enumerate(tree.get("animations", [])):
+        for k, c in enumerate(an.get("channels", [])):
+            if "target" in c:
+                _want(path, f"animations[{i}].channels[{k}].target", c["target"], "object")
+                if "node" in c["target"]:
+                    _want(path, f"animations[{i}].channels[{k}].target.node", c["target"]["node"], "int>=0")
+            if "sampler" in c:
+                _want(path, f"animations[{i}].channels[{k}].sampler", c["sampler"], "int>=0")
+        for k, smp in enumerate(an.get("samplers", [])):
+            for prop in ("input", "output"):
+                if prop in smp:
+                    _want(path, f"animations[{i}].samplers[{k}].{prop}", smp[prop], "int>=0")
+            if "interpolation" in smp:
+                _want(path, f"animations[{i}].samplers[{k}].interpolation", smp["interpolation"], "string")
+    for i, m in enumerate(tree.get("materials", [])):
+        pbr = m.get("pbrMetallicRoughness") or {}
+        for k in _TEXTURE_REFS:
+            if k in pbr:
+                _want(path, f"materials[{i}].pbrMetallicRoughness.{k}", pbr[k], "object")
+
 _TEXTURE_REFS = ("baseColorTexture", "metallicRoughnessTexture")
 
 
@@ -556,8 +696,14 @@ def _json_bytes(tree: dict) -> bytes:
     return json.dumps(tree, ensure_ascii=False, separators=(",", ":"), allow_nan=False).encode("utf-8")
 
 
+def _data_uri(data: bytes, mime: str) -> str:
+    return f"data:{mime};base64," + base64.b64encode(data).decode("ascii")
+
+
 def _merged_for_glb(doc: GltfDocument) -> tuple[dict, bytes | None]:
-    """JSON tree and BIN payload for a GLB: one buffer; external images moved into it."""
+    """JSON tree and BIN payload for a GLB: all buffers merged into one, external images moved
+    into it as bufferViews (the layout the Khronos validator prefers). Only used when no index
+    or property can be lost: see :func:`_can_merge`."""
     tree = doc.json
     nbuf = len(tree.get("buffers", []) or [])
     single = nbuf <= 1 and not doc.external_images and not any(
@@ -600,9 +746,56 @@ def _merged_for_glb(doc: GltfDocument) -> tuple[dict, bytes | None]:
     return tree, b"".join(parts)
 
 
+
+def _can_merge(doc: GltfDocument) -> bool:
+    """Merging renumbers buffers: safe only if no extra buffer carries properties of its own and
+    every extension in use is known not to refer to buffers by index."""
+    bufs = doc.json.get("buffers", []) or []
+    plain = all(set(b) <= {"uri", "byteLength"} for b in bufs[1:])
+    return plain and all(_index_safe(e) for e in doc.json.get("extensionsUsed") or [])
+
+
+_INDEX_SAFE_EXT = {"EXT_texture_webp", "EXT_texture_avif", "EXT_mesh_gpu_instancing", "EXT_lights_image_based"}
+
+
+def _index_safe(ext) -> bool:
+    """Extensions known not to refer to buffers by index (meshopt does; unknown ones might)."""
+    return isinstance(ext, str) and ((ext.startswith("KHR_") and "meshopt" not in ext) or ext in _INDEX_SAFE_EXT)
+
+
+def _glb_layout(doc: GltfDocument) -> tuple[dict, bytes | None]:
+    """JSON tree and BIN payload for a GLB that stands alone.
+
+    Merged into one buffer when that loses nothing (:func:`_can_merge`). Otherwise buffer 0
+    becomes the BIN chunk; every other buffer and every image held in an external file
+    is embedded as a data URI. No index changes, so extensions that refer to buffers by index
+    (e.g. EXT_meshopt_compression) and every property of every buffer stay valid.
+    """
+    tree = doc.json
+    bufs = tree.get("buffers", []) or []
+    if not bufs and not doc.external_images:
+        return tree, None
+    if "uri" not in (bufs[0] if bufs else {}) and len(bufs) <= 1 and not doc.external_images:
+        return tree, doc.buffers[0] if bufs else None
+    if _can_merge(doc):
+        return _merged_for_glb(doc)
+    tree = copy.copy(tree)
+    if bufs:
+        tree["buffers"] = [dict(b) for b in bufs]
+        tree["buffers"][0].pop("uri", None)
+        for i in range(1, len(bufs)):
+            tree["buffers"][i]["uri"] = _data_uri(doc.buffers[i], "application/octet-stream")
+    if doc.external_images:
+        tree["images"] = [dict(im) for im in tree["images"]]
+        for i, data in sorted(doc.external_images.items()):
+            im = tree["images"][i]
+            im["uri"] = _data_uri(data, im.get("mimeType") or _sniff_mime(data, im["uri"]))
+    return tree, (doc.buffers[0] if bufs else None)
+
+
 def write_glb(doc: GltfDocument, out) -> None:
     """Write ``doc`` as GLB to the binary file object or path ``out``."""
-    tree, payload = _merged_for_glb(doc)
+    tree, payload = _glb_layout(doc)
     js = _json_bytes(tree)
     js += b" " * ((-len(js)) % 4)
     chunks = [struct.pack("<II", len(js), CHUNK_JSON), js]
@@ -619,13 +812,16 @@ def write_glb(doc: GltfDocument, out) -> None:
 
 def write_gltf(doc: GltfDocument, out) -> None:
     """Write ``doc`` as a self-contained .gltf (buffers and external images as data URIs)."""
-    tree = copy.deepcopy(doc.json)
+    tree = copy.copy(doc.json)
+    if tree.get("buffers"):
+        tree["buffers"] = [dict(b) for b in tree["buffers"]]
+    if doc.external_images:
+        tree["images"] = [dict(im) for im in tree["images"]]
     for i, b in enumerate(tree.get("buffers", []) or []):
-        b["uri"] = "data:application/octet-stream;base64," + base64.b64encode(doc.buffers[i]).decode("ascii")
+        b["uri"] = _data_uri(doc.buffers[i], "application/octet-stream")
     for i, data in sorted(doc.external_images.items()):
         im = tree["images"][i]
-        mime = im.get("mimeType") or _sniff_mime(data, im["uri"])
-        im["uri"] = f"data:{mime};base64," + base64.b64encode(data).decode("ascii")
+        im["uri"] = _data_uri(data, im.get("mimeType") or _sniff_mime(data, im["uri"]))
     text = json.dumps(tree, ensure_ascii=False, indent=2, allow_nan=False) + "\n"
     with open(out, "w", encoding="utf-8", newline="\n") as f:
         f.write(text)

@@ -1,0 +1,1 @@
+"""Bundled hand rig data (built by ``python -m hoconv_plugins.rigs.build``)."""

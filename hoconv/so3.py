@@ -7,7 +7,6 @@ Every function takes arrays of any leading shape ``(..., 4)`` / ``(..., 3, 3)`` 
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 __all__ = [
     "normalize", "multiply", "conjugate", "rotate", "slerp", "continuous", "from_matrix",
@@ -94,19 +93,38 @@ def slerp(a, b, t) -> np.ndarray:
 
 
 def from_matrix(m) -> np.ndarray:
-    """(..., 4) quaternions from (..., 3, 3) rotation matrices (or the upper 3x3 of 4x4)."""
+    """(..., 4) quaternions (w >= 0) from (..., 3, 3) rotation matrices (or the 3x3 of 4x4)."""
     m = np.asarray(m, dtype=np.float64)[..., :3, :3]
-    shape = m.shape[:-2]
-    q = Rotation.from_matrix(m.reshape(-1, 3, 3)).as_quat()
-    q = np.where(q[:, 3:4] < 0.0, -q, q)  # canonical: w >= 0
-    return q.reshape(shape + (4,))
+    m00, m11, m22 = m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]
+    # Shepperd: pick the largest of w, x, y, z to divide by
+    cand = np.stack([1 + m00 + m11 + m22, 1 + m00 - m11 - m22, 1 - m00 + m11 - m22, 1 - m00 - m11 + m22], -1)
+    k = np.argmax(cand, axis=-1)
+    r = 0.5 * np.sqrt(np.maximum(np.take_along_axis(cand, k[..., None], -1)[..., 0], 1e-300))
+    f = 0.25 / r
+    q = np.empty(m.shape[:-2] + (4,))
+    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
+    s01, s02, s12 = m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1]
+    choices = [
+        np.stack([d21 * f, d02 * f, d10 * f, r], -1),
+        np.stack([r, s01 * f, s02 * f, d21 * f], -1),
+        np.stack([s01 * f, r, s12 * f, d02 * f], -1),
+        np.stack([s02 * f, s12 * f, r, d10 * f], -1),
+    ]
+    for i, c in enumerate(choices):
+        q = np.where((k == i)[..., None], c, q)
+    q = normalize(q)
+    return np.where(q[..., 3:4] < 0.0, -q, q)
 
 
 def to_matrix(q) -> np.ndarray:
     """(..., 3, 3) rotation matrices from quaternions."""
-    q = normalize(q)
-    shape = q.shape[:-1]
-    return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(shape + (3, 3))
+    x, y, z, w = np.moveaxis(normalize(q), -1, 0)
+    xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
+    return np.stack([
+        np.stack([1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)], -1),
+        np.stack([2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)], -1),
+        np.stack([2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)], -1),
+    ], -2)
 
 
 def from_axis_angle(axis, angle) -> np.ndarray:

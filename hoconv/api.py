@@ -72,7 +72,11 @@ def copy(src, dst, *, in_place: bool = False, **options) -> Path:
 
 
 def inspect(path) -> dict:
-    """A JSON-ready summary of an asset: nodes, animations with durations, skins, hoconv tags."""
+    """A JSON-ready summary of an asset (nodes, animations with durations, skins, hoconv tags)
+    or of an object package (``.hopkg``: states, transitions and their hand-interval offsets)."""
+    if Path(path).suffix.lower() == ".hopkg":
+        from . import package
+        return package.load(path).summary()
     return read(path).summary()
 
 
@@ -93,7 +97,11 @@ def rig_rom(rig, out, *, fps: float = 30.0, seconds_per_dof: float = 1.0) -> dic
     motion, segments = rom_motion(rig, fps=fps, seconds_per_dof=seconds_per_dof)
     info = {"rig": rig.name, "side": rig.side, "frames": len(motion.times),
             "duration": float(motion.times[-1]), "segments": segments}
-    asset = new_asset(Path(out).suffix.lower().lstrip(".") if Path(out).suffix.lower() in (".usd", ".usda", ".usdc", ".usdz") else "gltf")
+    suffix = Path(out).suffix.lower()
+    fmt = next((f.name for f in _formats() if f.can_write and suffix in f.extensions), None)
+    if fmt is None:
+        raise UnsupportedFormat(f"cannot write {suffix or '(no extension)'!r} files (writable: {_exts('can_write')})", out)
+    asset = new_asset(fmt)
     asset = asset.with_hand(rig, motion, animation=f"{rig.name}_rom",
                             extras={"version": __version__, "rom": {k: info[k] for k in ("frames", "duration", "segments")}})
     write(asset, out)
@@ -120,3 +128,47 @@ def convert(src, dst, **options):
     """Object animation in, same asset with a synthesised hand out (arrives with synthesis)."""
     raise UsageError("convert is not available yet: hand synthesis has not landed in this version "
                      "(use 'hoconv copy', 'inspect', 'rigs', 'rig rom', 'preview')")
+
+
+# --- simulate (issue 3) ------------------------------------------------------------------------
+def capture_sources() -> dict:
+    """``{name: source}`` of every capture source plugin (``hoconv_register_capture_sources``)."""
+    out = {}
+    for group in get_plugin_manager().hook.hoconv_register_capture_sources():
+        for src in group or []:
+            out[src.name] = src
+    return out
+
+
+def simulate(object_id=None, demo=None, out=None, *, source: str = "structured_light", list_only: bool = False,
+             preview=None, **options):
+    """Record a simulated capture of ``demo`` on ``object_id`` into the directory ``out``
+    (options: seed, noise, frames, force, sensor={param: value}); with ``list_only`` return
+    ``{object: {demo: description}}``. ``preview``: also write a capture contact sheet PNG."""
+    sources = capture_sources()
+    if source not in sources:
+        raise UsageError(f"no capture source {source!r} (have: {', '.join(sorted(sources)) or 'none'})")
+    src = sources[source]
+    if list_only:
+        return {o: src.demos(o) for o in src.objects()}
+    if object_id is None or demo is None or out is None:
+        raise UsageError("simulate needs OBJECT DEMO -o DIR (or --list)")
+    if object_id not in src.objects():
+        raise UsageError(f"unknown object {object_id!r} (choose: {', '.join(src.objects())})")
+    if demo not in src.demos(object_id):
+        raise UsageError(f"unknown demo {demo!r} for {object_id} (choose: {', '.join(src.demos(object_id))})")
+    if preview is not None and Path(preview).suffix.lower() != ".png":
+        raise UsageError("--preview must be a .png file", preview)
+    info = src.record(object_id, demo, out, **options)
+    if preview is not None:
+        preview_capture(out, preview)
+    return info
+
+
+def preview_capture(capture_dir, out, *, frames: int = 4) -> Path:
+    """Contact sheet PNG of a capture directory (depth false colour, holes black, + colour)."""
+    from hoconv_plugins.structured_light.preview import capture_sheet
+    out = Path(out)
+    with atomic_output(out) as tmp:
+        capture_sheet(capture_dir, tmp, frames=frames)
+    return out

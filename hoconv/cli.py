@@ -14,7 +14,7 @@ from . import __version__, api
 from .errors import HoconvError
 from .progress import QUIET
 
-COMMANDS = ("convert", "copy", "inspect", "plugins", "rigs", "rig", "preview")
+COMMANDS = ("convert", "copy", "inspect", "plugins", "rigs", "rig", "preview", "simulate")
 
 
 class _Parser(argparse.ArgumentParser):
@@ -70,6 +70,20 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("-o", "--output", required=True, help="PNG to write")
     pv.add_argument("--frames", type=int, default=8)
     pv.add_argument("--size", default="320x240", help="size of one frame, WxH")
+
+    # --- simulate (issue 3) ---
+    sm = sub.add_parser("simulate", parents=[common], help="record a simulated structured-light capture")
+    sm.add_argument("object", nargs="?")
+    sm.add_argument("demo", nargs="?")
+    sm.add_argument("-o", "--output", help="capture directory to write")
+    sm.add_argument("--list", action="store_true", help="list objects and demos")
+    sm.add_argument("--seed", type=int, default=0)
+    sm.add_argument("--noise", default="default", help="none | default | high")
+    sm.add_argument("--frames", type=int, default=None, help="record only the first N frames")
+    sm.add_argument("--force", action="store_true", help="replace a non-empty output directory")
+    sm.add_argument("--sensor", action="append", default=[], metavar="KEY=VALUE",
+                    help="override a sensor parameter (repeatable), e.g. baseline=0.08")
+    sm.add_argument("--preview", help="also write a capture contact sheet PNG")
     return p
 
 
@@ -80,7 +94,28 @@ def _emit(args, data, text: str):
         print(text)
 
 
+def _fmt_package(s: dict) -> str:
+    lines = [f"{s['file']}: hoconv package {s['schema']} for object {s['object']!r} (sha256 {s['sha256'][:12]})"]
+    for a in s["articulations"]:
+        lines.append(f"  articulation {a.get('name')!r}: {a.get('type')} on node {a.get('node')!r}, range {a.get('range')}")
+    for st in s["states"]:
+        rng = ", ".join(f"{k} {v[0]:.3f}..{v[1]:.3f}" for k, v in (st.get("ranges") or {}).items())
+        lines.append(f"  state {st.get('name')!r}" + (f": {rng}" if rng else "") +
+                     (f" ({st['kind']})" if st.get("kind") else ""))
+    for t in s["transitions"]:
+        lines.append(f"  transition {t.get('from')!r} -> {t.get('to')!r}" +
+                     (f", {t['duration']:.3f} s" if isinstance(t.get("duration"), (int, float)) else ""))
+        for h in t.get("hand_intervals", []):
+            lines.append(f"    hand interval {h.get('start', 0):+.3f} .. {h.get('end', 0):+.3f} s from the object midpoint")
+    prov = s.get("provenance") or {}
+    if prov:
+        lines.append(f"  trained from {prov.get('capture')!r} with hoconv {prov.get('tool_version')}")
+    return "\n".join(lines)
+
+
 def _fmt_inspect(s: dict) -> str:
+    if s.get("format") == "hopkg":
+        return _fmt_package(s)
     lines = [f"{s['file']}: glTF {s['version']}" + (f", generator {s['generator']}" if s.get("generator") else ""),
              f"  scenes {s['scenes']}, nodes {len(s['nodes'])}, meshes {len(s['meshes'])}, "
              f"materials {s['materials']}, images {s['images']}, skins {len(s['skins'])}, "
@@ -131,6 +166,11 @@ def run(args) -> int:
     elif cmd == "rig":
         info = api.rig_rom(args.rig, args.output, fps=args.fps, seconds_per_dof=args.seconds_per_dof)
         _emit(args, info, f"wrote {args.output}: {info['frames']} frames, {info['duration']:.2f} s")
+    elif cmd == "simulate":
+        _simulate(args)
+    elif cmd == "preview" and _is_capture(args.file):
+        api.preview_capture(args.file, args.output, frames=args.frames)
+        _emit(args, {"output": args.output}, f"wrote {args.output}")
     elif cmd == "preview":
         try:
             w, h = (int(x) for x in args.size.lower().split("x"))
@@ -139,6 +179,34 @@ def run(args) -> int:
         api.preview(args.file, args.output, frames=args.frames, size=(w, h))
         _emit(args, {"output": args.output}, f"wrote {args.output}")
     return 0
+
+
+def _is_capture(path) -> bool:
+    from pathlib import Path
+    return Path(path).is_dir() and (Path(path) / "capture.json").is_file()
+
+
+def _simulate(args):
+    if args.list:
+        listing = api.simulate(list_only=True)
+        _emit(args, listing, "\n".join(f"{o:<8} {d:<20} {desc}" for o, ds in listing.items() for d, desc in ds.items()))
+        return
+    if args.output is None:
+        raise HoconvError("simulate needs -o DIR")
+    sensor = {}
+    for kv in args.sensor:
+        k, sep, v = kv.partition("=")
+        if not sep:
+            raise HoconvError(f"--sensor {kv!r} is not KEY=VALUE")
+        try:
+            sensor[k.strip()] = json.loads(v)
+        except ValueError:
+            raise HoconvError(f"--sensor {kv!r}: value is not a number")
+        if isinstance(sensor[k.strip()], list):
+            sensor[k.strip()] = tuple(sensor[k.strip()])
+    info = api.simulate(args.object, args.demo, args.output, seed=args.seed, noise=args.noise, frames=args.frames,
+                        force=args.force, sensor=sensor, preview=args.preview)
+    _emit(args, info, f"wrote {args.output}: {info['frames']} frames ({info['object']} {info['demo']}, seed {info['seed']})")
 
 
 def main(argv=None) -> int:

@@ -15,6 +15,7 @@ DEFAULT_PLUGINS: tuple[tuple[str, str], ...] = (
     ("gltf", "hoconv_plugins.gltf"),
     ("rigs", "hoconv_plugins.rigs"),
     ("preview", "hoconv_plugins.preview"),
+    ("structured_light", "hoconv_plugins.structured_light"),
 )
 
 

@@ -29,6 +29,8 @@ import json
 import os
 import shutil
 import tempfile
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -37,6 +39,7 @@ from PIL import Image
 from hoconv import __version__
 from hoconv.errors import UsageError
 from hoconv.hand import FINGERS, JOINTS, JOINT_INDEX
+from hoconv.package import npz_bytes
 from hoconv.progress import Progress
 
 from . import demos as demos_mod
@@ -147,15 +150,25 @@ def _record_into(tmp: Path, d, params: SensorParams, n: int, seed: int, noise: s
           "object_pose": np.zeros((T, 4, 4)), "articulations": np.zeros((T, len(art_names))),
           "state": np.zeros(T, dtype=np.int32), "hand_visible": np.zeros(T), "contact": np.zeros((T, 5), bool)}
     contacts, phases = [], []
-    with Progress(T, f"simulate {d.object_id} {d.name}", enabled=progress) as bar:
+    # PNG encoding (zlib, outside the GIL) overlaps the next frame's rendering in one writer
+    # thread; at most a few frames wait, so memory stays flat with the frame count
+    writer = ThreadPoolExecutor(max_workers=1)
+    pending: deque = deque()
+
+    def _write(path, array):
+        pending.append(writer.submit(_png, path, array))
+        while len(pending) > 4:
+            pending.popleft().result()
+
+    with writer, Progress(T, f"simulate {d.object_id} {d.name}", enabled=progress) as bar:
         for i in range(T):
             f = d.frame(i) if i < d.n_frames else _repeat(d.frame(d.n_frames - 1), i, d.fps)
             meshes, jw = builder.meshes(f)
             rng = np.random.default_rng([seed, 1, i])
             fr = sensor.render(meshes, rng)
             if write_images:
-                _png(tmp / "color" / f"{i:06d}.png", fr.color)
-                _png(tmp / "depth" / f"{i:06d}.png", fr.depth_mm)
+                _write(tmp / "color" / f"{i:06d}.png", fr.color)
+                _write(tmp / "depth" / f"{i:06d}.png", fr.depth_mm)
             joints = jw[:, :3, 3]
             uvz = sensor.project(joints)
             u = np.clip(np.rint(uvz[:, 0]).astype(int), 0, params.width - 1)
@@ -174,7 +187,10 @@ def _record_into(tmp: Path, d, params: SensorParams, n: int, seed: int, noise: s
             contacts.append([list(c) for c in f.contacts])
             phases.append(f.phase)
             bar.update()
-    np.savez(tmp / "groundtruth" / "frames.npz", **gt)
+        while pending:
+            pending.popleft().result()
+    # deterministic bytes (np.savez stamps the zip members with the current time)
+    (tmp / "groundtruth" / "frames.npz").write_bytes(npz_bytes(gt))
     meta = {"joints": list(JOINTS), "dofs": [d_.name for d_ in d.hand.rig.dofs], "articulations": art_names,
             "states": list(d.obj.states), "fingers": list(FINGERS), "contacts": contacts, "phases": phases,
             "frames": T, "object": d.obj.description()}

@@ -259,6 +259,22 @@ class StructuredLightSensor:
         self._static_key, self._static_cache = key, (scene, z, gid, n, occ)
         return self._static_cache
 
+    def _surface(self, n, d_world, inv_d_norm, gid, hit, albedo):
+        """Per-pixel terms that depend only on what a ray hit: (cos to the camera, incidence angle,
+        linear colour (N, 3) before sRGB)."""
+        p = self.p
+        ndot = np.einsum("ij,ij->i", n, d_world)  # n . d (unnormalised d)
+        cos_cam = np.minimum(np.abs(ndot) * inv_d_norm, 1.0)
+        th = np.arccos(cos_cam)
+        lam = (n @ self.light_dir) * (-np.sign(ndot))  # lamp far enough to be directional
+        shade = np.where(hit, p.ambient + (1 - p.ambient) * np.clip(lam, 0.0, 1.0), 1.0).astype(np.float32)
+        lin = np.take(albedo, gid, axis=0) * (shade * np.float32(p.exposure))[:, None]
+        return cos_cam, th, lin
+
+    def _srgb(self, lin) -> np.ndarray:
+        code = np.minimum((lin * 4095.0).astype(np.int32), 4095)
+        return self.srgb_lut[code]
+
     def _normal(self, rng, *shape_extra) -> np.ndarray:
         """(H, W) view of N(0, 1) noise: a random window of a random pool field."""
         H, W = self.p.height, self.p.width
@@ -291,6 +307,7 @@ class StructuredLightSensor:
         z, gid, n = s_z.copy(), s_gid.copy(), s_n.copy()
         shadow = s_shadow.copy()
         scene = self._scene(moving) if moving else None
+        fp = None
         if scene is not None:
             # only rays inside the moving geometry's image bounding box can hit it
             dv = np.vstack([m.vertices for m in moving])
@@ -316,8 +333,18 @@ class StructuredLightSensor:
         hit = np.isfinite(z)
         gid[~hit] = miss_id
         z[~hit] = 0.0
-        ndot = np.einsum("ij,ij->i", n, self.d_world)  # n . d (unnormalised d)
-        cos_cam = np.minimum(np.abs(ndot) * self.inv_d_norm, 1.0)
+        # surface terms: the static room's are cached (same sensor, same lamp); only pixels that
+        # see moving geometry are shaded anew
+        skey = (id(s_scene), albedo[:len(static)].tobytes(), miss_id)
+        if getattr(self, "_surf_key", None) != skey:
+            self._surf_key = skey
+            sgid = np.where(np.isfinite(s_z), s_gid, miss_id)
+            c_s, th_s, lin_s = self._surface(s_n, self.d_world, self.inv_d_norm, sgid, np.isfinite(s_z), albedo)
+            self._surf = (c_s, th_s, self._srgb(lin_s))
+        cos_cam, th, col = (a.copy() for a in self._surf)
+        if fp is not None and len(fp):
+            c_f, th_f, lin_f = self._surface(n[fp], self.d_world[fp], self.inv_d_norm[fp], gid[fp], hit[fp], albedo)
+            cos_cam[fp], th[fp], col[fp] = c_f, th_f, self._srgb(lin_f)
 
         # projector shadows cast by the moving geometry: only points inside its projector-image
         # footprint and behind its nearest point can be shadowed (camera-frame arithmetic)
@@ -335,11 +362,12 @@ class StructuredLightSensor:
                 q = self.origin + self.d_world[idx] * z[idx, None]
                 to_p = self.projector - q
                 start = q + to_p * (p.shadow_epsilon / np.sqrt(np.einsum("ij,ij->i", to_p, to_p))[:, None])
-                srays = o3d.core.Tensor(np.concatenate([start, self.projector - start], 1).astype(np.float32))
-                occ = scene.test_occlusions(srays, tnear=0.0, tfar=1.0).numpy().astype(bool)
+                rays_np = np.concatenate([start, self.projector - start], 1).astype(np.float32)
+                occ = scene.test_occlusions(o3d.core.Tensor(rays_np), tnear=0.0, tfar=1.0).numpy().astype(bool)
                 on_moving = gid[idx] >= len(static)
-                if s_scene is not None and on_moving.any():
-                    occ |= on_moving & s_scene.test_occlusions(srays, tnear=0.0, tfar=1.0).numpy().astype(bool)
+                if s_scene is not None and on_moving.any():  # the room can shadow moving geometry
+                    occ[on_moving] |= s_scene.test_occlusions(o3d.core.Tensor(rays_np[on_moving]),
+                                                              tnear=0.0, tfar=1.0).numpy().astype(bool)
                 shadow[idx] = occ
 
         _tick('shadow')
@@ -355,7 +383,7 @@ class StructuredLightSensor:
         _tick('dropouts')
         zz = z.reshape(H, W)
         vv = valid.reshape(H, W)
-        th = np.arccos(cos_cam).reshape(H, W)
+        th = th.reshape(H, W)
         if p.noise_scale > 0 and p.lateral_px > 0:
             sl = p.noise_scale * (p.lateral_px + p.lateral_angle_k * th / np.maximum(np.float32(np.pi / 2) - th, 1e-2))
             oy = np.rint(self._normal(rng) * sl).astype(np.int32)
@@ -387,18 +415,15 @@ class StructuredLightSensor:
 
         _tick('quantise')
         # colour: albedo x (ambient + Lambert from the lamp), sRGB through a lookup table
-        lam = (n @ self.light_dir) * (-np.sign(ndot))  # lamp far enough to be directional
-        shade = np.where(hit, p.ambient + (1 - p.ambient) * np.clip(lam, 0.0, 1.0), 1.0).astype(np.float32)
-        lin = np.take(albedo, gid, axis=0) * (shade * np.float32(p.exposure))[:, None]
-        code = np.minimum((lin * 4095.0).astype(np.int32), 4095)
-        col = self.srgb_lut[code].reshape(H, W, 3)
+        # (computed above with the surface terms)
+        col = col.reshape(H, W, 3)
         _tick('shading')
         if p.noise_scale > 0 and p.color_noise_dn > 0:
-            col = col.copy()
             amp = np.float32(p.color_noise_dn * p.noise_scale)
             for ch in range(3):
                 col[..., ch] += self._normal(rng) * amp
-        color = np.clip(np.rint(col), 0, 255).astype(np.uint8)
+        np.clip(col, 0, 255, out=col)
+        color = np.rint(col, out=col).astype(np.uint8)
         shadow = shadow
         _tick('color_noise')
         return Frame(depth_mm, color, labels[gid].reshape(H, W), shadow.reshape(H, W), gid.reshape(H, W))

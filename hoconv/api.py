@@ -124,10 +124,31 @@ def preview(path, out, *, frames: int = 8, size=(320, 240)) -> Path:
     return out
 
 
-def convert(src, dst, **options):
-    """Object animation in, same asset with a synthesised hand out (arrives with synthesis)."""
-    raise UsageError("convert is not available yet: hand synthesis has not landed in this version "
-                     "(use 'hoconv copy', 'inspect', 'rigs', 'rig rom', 'preview')")
+def convert(src, dst, **options) -> dict:
+    """Object animation in, the same asset with a synthesised hand out (issue 5).
+
+    Options: ``rig`` (name or file, default ``adult_right``), ``hand`` (``left``/``right``),
+    ``package`` (file), ``packages`` (folders), ``contacts`` (JSON file or list), ``passes``
+    (names, comma string or list), ``alpha`` (equation (3), default 10), ``object`` (node name),
+    ``report`` (JSON file), ``allow_unreachable``, ``in_place``, ``fps`` (default 30) and any pass
+    option. Returns the report: package, passes, quality figures, per-step timings."""
+    plugin = _synthesis()
+    return plugin.convert(src, dst, **options)
+
+
+def _synthesis():
+    try:
+        from hoconv_plugins.synthesis import convert as mod
+    except ImportError as e:  # pragma: no cover - the synthesis plugin ships with hoconv
+        raise UsageError(f"the synthesis plugin is not installed ({e})")
+    return mod
+
+
+def demo(out="out", **options) -> dict:
+    """The README's main job: convert every bundled example (simulating and building packages
+    first if missing), write outputs + preview sheets, return the table of figures."""
+    from hoconv_plugins.synthesis.demo import run_demo
+    return run_demo(out, **options)
 
 
 # --- simulate (issue 3) ------------------------------------------------------------------------
@@ -172,3 +193,45 @@ def preview_capture(capture_dir, out, *, frames: int = 4) -> Path:
     with atomic_output(out) as tmp:
         capture_sheet(capture_dir, tmp, frames=frames)
     return out
+
+
+# --- train / evaluate-training (issue 4) ------------------------------------------------------
+def ingestors() -> dict:
+    """``{name: ingestor}`` of every capture ingestor plugin (``hoconv_register_ingestors``)."""
+    out = {}
+    for group in get_plugin_manager().hook.hoconv_register_ingestors():
+        for ing in group or []:
+            out[ing.name] = ing
+    return out
+
+
+def _ingestor(name: str):
+    ings = ingestors()
+    if name not in ings:
+        raise UsageError(f"no capture ingestor {name!r} (have: {', '.join(sorted(ings)) or 'none'})")
+    return ings[name]
+
+
+def train(capture, out, *, report=None, ingestor: str = "capture_ingest", progress=None, **options) -> dict:
+    """Train the object package ``out`` (.hopkg) from the capture directory ``capture``;
+    ``report``: a folder for the figures (PNG) and every stage's numbers (JSON)."""
+    capture, out = Path(capture), Path(out)
+    if not capture.is_dir():
+        raise InputError("capture is not a directory", capture)
+    if out.suffix.lower() != ".hopkg":
+        raise UsageError("train output must be a .hopkg file", out)
+    if out.is_dir():
+        raise UsageError("output is a directory", out)
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise UsageError("output folder does not exist", out)
+    return _ingestor(ingestor).train(capture, out, report=report, progress=progress, **options)
+
+
+def evaluate_training(capture, package_file, *, ingestor: str = "capture_ingest") -> dict:
+    """Compare a trained package with the capture's ``groundtruth/`` (simulated captures)."""
+    capture = Path(capture)
+    if not capture.is_dir():
+        raise InputError("capture is not a directory", capture)
+    return _ingestor(ingestor).evaluate(capture, Path(package_file))
+# --- end train / evaluate-training --------------------------------------------------------------

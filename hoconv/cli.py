@@ -14,7 +14,8 @@ from . import __version__, api
 from .errors import HoconvError
 from .progress import QUIET
 
-COMMANDS = ("convert", "copy", "inspect", "plugins", "rigs", "rig", "preview", "simulate")
+COMMANDS = ("convert", "demo", "copy", "inspect", "plugins", "rigs", "rig", "preview", "simulate")
+COMMANDS += ("train", "evaluate-training")  # issue 4: train / evaluate-training
 
 
 class _Parser(argparse.ArgumentParser):
@@ -45,6 +46,22 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("input")
     c.add_argument("output")
     c.add_argument("--in-place", action="store_true", help="allow OUT to be IN")
+    c.add_argument("--rig", default="adult_right", help="hand rig: a name (see 'hoconv rigs') or a skinned .glb")
+    c.add_argument("--hand", choices=("left", "right"), default=None, help="which hand (mirrors the rig if needed)")
+    c.add_argument("--package", default=None, help="object package file (.hopkg)")
+    c.add_argument("--packages", action="append", default=[], metavar="DIR", help="folder of packages (repeatable)")
+    c.add_argument("--contacts", default=None, metavar="FILE", help="contacts JSON (DESIGN.md section 5)")
+    c.add_argument("--passes", default=None, help="comma-separated passes to run, in order "
+                                                  "(default keyposes,retarget,interpolate,blend)")
+    c.add_argument("--alpha", type=float, default=None, help="blend weight of equation (3) (default 10)")
+    c.add_argument("--object", default=None, metavar="NAME", help="the animated object's node")
+    c.add_argument("--report", default=None, metavar="FILE.json", help="write the quality figures here")
+    c.add_argument("--allow-unreachable", action="store_true",
+                   help="an unreachable contact is a warning (best pose kept), not an error")
+
+    c = sub.add_parser("demo", parents=[common], help="convert every bundled example; print the figures")
+    c.add_argument("-o", "--output", default="out", help="folder for the outputs and preview sheets")
+    c.add_argument("--frames", type=int, default=6, help="frames per preview sheet")
 
     c = sub.add_parser("copy", parents=[common], help="lossless round trip (format by OUT's extension)")
     c.add_argument("input")
@@ -84,6 +101,17 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--sensor", action="append", default=[], metavar="KEY=VALUE",
                     help="override a sensor parameter (repeatable), e.g. baseline=0.08")
     sm.add_argument("--preview", help="also write a capture contact sheet PNG")
+
+    # --- train / evaluate-training (issue 4) ---
+    tr = sub.add_parser("train", parents=[common], help="train an object package from an RGB-D capture")
+    tr.add_argument("capture", help="capture directory (DESIGN.md section 8)")
+    tr.add_argument("-o", "--output", required=True, help="object package to write (.hopkg)")
+    tr.add_argument("--report", help="folder for the figures (PNG) and every stage's numbers (JSON)")
+    ev = sub.add_parser("evaluate-training", parents=[common],
+                        help="compare a trained package with a simulated capture's ground truth")
+    ev.add_argument("capture")
+    ev.add_argument("package")
+    # --- end train / evaluate-training ---
     return p
 
 
@@ -116,7 +144,13 @@ def _fmt_package(s: dict) -> str:
 def _fmt_inspect(s: dict) -> str:
     if s.get("format") == "hopkg":
         return _fmt_package(s)
-    lines = [f"{s['file']}: glTF {s['version']}" + (f", generator {s['generator']}" if s.get("generator") else ""),
+    if s.get("format") == "usd":
+        from hoconv_plugins.usd.asset import format_summary
+        return format_summary(s)
+    head = f"{s['file']}: glTF {s['version']}"
+    if s.get("format") == "fbx":
+        head = f"{s['file']}: FBX, read as glTF {s['version']} by {s.get('converted_by', 'Blender')}"
+    lines = [head + (f", generator {s['generator']}" if s.get("generator") else ""),
              f"  scenes {s['scenes']}, nodes {len(s['nodes'])}, meshes {len(s['meshes'])}, "
              f"materials {s['materials']}, images {s['images']}, skins {len(s['skins'])}, "
              f"animations {len(s['animations'])}"]
@@ -147,8 +181,25 @@ def _fmt_inspect(s: dict) -> str:
 def run(args) -> int:
     cmd = args.command
     if cmd == "convert":
-        info = api.convert(args.input, args.output, in_place=args.in_place)
-        _emit(args, info, f"wrote {args.output}")
+        timings = {}
+        info = api.convert(args.input, args.output, in_place=args.in_place, rig=args.rig, hand=args.hand,
+                           package=args.package, packages=args.packages, contacts=args.contacts,
+                           passes=args.passes, alpha=args.alpha, object=args.object, report=args.report,
+                           allow_unreachable=args.allow_unreachable, timings=timings)
+        for w in info.get("warnings", []):
+            if not getattr(args, "quiet", False):
+                print(f"hoconv: warning: {w}", file=sys.stderr)
+        m = info["metrics"]
+        text = (f"wrote {args.output}: {m['frames']} frames, package {info['package']['file']} "
+                f"({info['package']['kind']}), contact error {m['contact_error_mm']:.3f} mm, penetration "
+                f"{m.get('penetration_max_mm', 0):.2f} mm max / {m.get('penetration_mean_mm', 0):.2f} mm mean, "
+                f"slip {m['slip_mm']:.2f} mm")
+        if getattr(args, "verbose", False):
+            text += "\n" + "\n".join(f"  {k:<12} {v * 1000:8.1f} ms" for k, v in timings.items())
+        _emit(args, info, text)
+    elif cmd == "demo":
+        info = api.demo(args.output, frames=args.frames, quiet=getattr(args, "quiet", False))
+        _emit(args, info, info.get("table", ""))
     elif cmd == "copy":
         api.copy(args.input, args.output, in_place=args.in_place)
         _emit(args, {"input": args.input, "output": args.output}, f"wrote {args.output}")
@@ -168,6 +219,17 @@ def run(args) -> int:
         _emit(args, info, f"wrote {args.output}: {info['frames']} frames, {info['duration']:.2f} s")
     elif cmd == "simulate":
         _simulate(args)
+    # --- train / evaluate-training (issue 4) ---
+    elif cmd == "train":
+        info = api.train(args.capture, args.output, report=args.report)
+        shares = ", ".join(f"{k} {v:.0%}" for k, v in info["stage_share"].items())
+        _emit(args, info, f"wrote {args.output}: {info['object']}, states {', '.join(info['states'])}, "
+                          f"{len(info['transitions'])} transitions, {info['frames']} frames in {info['seconds']:.1f} s "
+                          f"({info['fps']:.1f} frames/s; {shares})")
+    elif cmd == "evaluate-training":
+        res = api.evaluate_training(args.capture, args.package)
+        _emit(args, res, "\n".join(f"{k}: {v}" for k, v in res.items() if not isinstance(v, (list, dict))))
+    # --- end train / evaluate-training ---
     elif cmd == "preview" and _is_capture(args.file):
         api.preview_capture(args.file, args.output, frames=args.frames)
         _emit(args, {"output": args.output}, f"wrote {args.output}")

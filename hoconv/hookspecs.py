@@ -101,7 +101,18 @@ def hoconv_register_passes():
 
     Return a list of pass factories: callables ``factory(**options) -> pass_fn`` with a ``name``
     attribute. A factory with the name of an existing pass replaces it; a new name is added and
-    can be placed with ``--passes``.
+    can be placed with ``--passes`` (``hoconv IN OUT --passes keyposes,retarget,mine,...``).
+    Optional factory attributes: ``after = "<pass name>"`` runs it right after that pass in the
+    default order; ``auto = True`` appends it to the default order; ``defaults`` documents its
+    options. The factory receives every convert option (take the ones you know, ignore the rest).
+
+    ``pass_fn(state) -> state`` gets and returns a frozen
+    :class:`hoconv_plugins.synthesis.state.SynthState` (use ``dataclasses.replace``): the object
+    track, the package, the output rig, key frames, observed-transition segments and, after
+    ``interpolate``, the dense hand poses ``(T, 26)`` (wrist translation + rotation vector in the
+    object's frame, then the 20 finger angles; ``state.space`` says whether they are in the
+    demonstrator's anatomy or the rig's). The built-ins are ``keyposes``, ``retarget``,
+    ``interpolate``, ``blend`` (default order).
     """
 
 

@@ -13,9 +13,13 @@ hookimpl = pluggy.HookimplMarker("hoconv")
 #: built-in plugins, registered under these names exactly as their entry points name them
 DEFAULT_PLUGINS: tuple[tuple[str, str], ...] = (
     ("gltf", "hoconv_plugins.gltf"),
+    ("usd", "hoconv_plugins.usd"),
     ("rigs", "hoconv_plugins.rigs"),
     ("preview", "hoconv_plugins.preview"),
     ("structured_light", "hoconv_plugins.structured_light"),
+    ("synthesis", "hoconv_plugins.synthesis"),
+    ("fbx_blender", "hoconv_plugins.fbx_blender"),
+    ("capture_ingest", "hoconv_plugins.capture_ingest"),  # issue 4: train / evaluate-training
 )
 
 

@@ -15,12 +15,17 @@ def test_version(capsys):
     assert capsys.readouterr().out.strip() == f"hoconv {hoconv.__version__}"
 
 
-def test_bare_form_is_convert_and_says_it_is_not_there_yet(tmp_path, capsys):
+def test_bare_form_is_convert(tmp_path, capsys, monkeypatch):
+    # a cube has no package: the bare form runs convert, which says so on one line (exit 2)
+    monkeypatch.delenv("HOCONV_PACKAGE_PATH", raising=False)
+    from hoconv import package as pkgmod
+    monkeypatch.setattr(pkgmod, "bundled_dirs", lambda: [])
     src = tmp_path / "in.glb"
     animated_cube(src)
-    assert main([str(src), str(tmp_path / "out.glb")]) == 2
+    (tmp_path / "none").mkdir()
+    assert main([str(src), str(tmp_path / "out.glb"), "--packages", str(tmp_path / "none")]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "convert is not available yet" in err
+    assert err.count("\n") == 1 and "no package for object 'cube'" in err
     assert not (tmp_path / "out.glb").exists()
 
 

@@ -392,7 +392,7 @@ CASES = [
     Case("directory", _dir_input("scene"), ("unsupported file type",)),
     Case("missing-input", lambda d: d / "nope.glb", "no such file"),
     Case("unknown-extension", _gltf_text('{"asset": {"version": "2.0"}}', name="scene.txt"),
-         ("unsupported file type '.txt'", "readable: .glb, .gltf")),
+         ("unsupported file type '.txt'", "readable: ", ".glb, .gltf")),
 ]
 
 assert len(CASES) >= 25 and len({c.id for c in CASES}) == len(CASES)

@@ -1,0 +1,536 @@
+"""``hoconv train``: capture directory in, object package out (paper section III).
+
+Stages (each its own module): capture check (:mod:`.capture`), skin model (:mod:`.skin`), hand
+tracking (:mod:`.tracking`), object pose + articulation per frame (:mod:`.geometry`), object
+states from the distance matrix (:mod:`.states`), partial meshes per extreme state by TSDF fusion
+and the final per-frame ICP fit (:mod:`.geometry`), hand transition intervals and the pose prior
+(:mod:`.intervals`), the package (:mod:`hoconv.package`). Never reads ``groundtruth/``.
+Deterministic: the same capture gives the same package bytes.
+"""
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from hoconv import __version__
+from hoconv.errors import InputError
+from hoconv.hand import JOINTS
+from hoconv.progress import Progress
+
+from . import geometry, intervals, skin, states
+from .capture import open_capture
+from .handmodel import HandModel
+from .tracking import Tracker, predict
+
+ROUND = 7
+
+
+class _Timer:
+    def __init__(self, progress):
+        self.t = {}
+        self.progress = progress
+        self._last = time.perf_counter()
+
+    def stage(self, name):
+        now = time.perf_counter()
+        return now
+
+    def add(self, name, dt):
+        self.t[name] = self.t.get(name, 0.0) + dt
+
+
+def _say(progress, msg: str):
+    """A stage line on a terminal (same rule as the progress bars: a tty and not -q)."""
+    import sys
+    from hoconv.progress import QUIET
+    on = (sys.stderr.isatty() and not QUIET[0]) if progress is None else progress
+    if on:
+        sys.stderr.write(f"train: {msg}\n")
+        sys.stderr.flush()
+
+
+def _r(a):
+    return np.round(np.asarray(a, dtype=np.float64), ROUND)
+
+
+def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
+    """Train. Returns (ObjectPackage, report dict)."""
+    from hoconv.package import ObjectPackage
+
+    tm = {}
+    t0 = time.perf_counter()
+    cap = open_capture(capture_dir)
+    if not cap.hand_model:
+        raise InputError("capture.json has no hand_model (the demonstrator's tracking hand model)", cap.root)
+    hm = HandModel(cap.hand_model)
+    obj = geometry.declared_object(cap.object_id)
+    labels = cap.label_frames()
+    tm["check"] = time.perf_counter() - t0
+
+    _say(progress, "checked the capture; fitting the skin model")
+    # -- stage 1: skin model from the labelled first frame ---------------------------------------
+    t = time.perf_counter()
+    f0 = cap.frames[0]
+    rgb0, dep0 = cap.color(f0), cap.depth(f0)
+    uvz = cap.project(labels[0]["joints_world"])
+    sk = skin.fit(rgb0, dep0, uvz[:, :2], uvz[:, 2])
+    pts0, _ = cap.backproject(dep0)
+    planes = geometry.background_planes(pts0)
+    up = _up(planes, cap)
+    tm["skin"] = time.perf_counter() - t
+
+    # -- stages 2 + 3 (online): hand tracking, object registration and articulation --------------
+    tracker = Tracker(hm, cap)
+    label_at = {l["frame"]: l for l in labels}
+    x0 = hm.fit_joints(labels[0]["joints_world"])
+    F = cap.frames
+    T = len(F)
+    X = np.zeros((T, 26))
+    hand_pts = np.zeros(T, int)
+    obj_scans, obj_idx, cand_pts = [], [], []
+    hyps = []
+    a0 = 0.0
+    poses = np.zeros((T, 4, 4))
+    art = np.zeros(T)
+    fit_rmse = np.zeros(T)
+    arts = obj.state_articulations
+    grid = _articulation_grid(obj)
+    trees = [cKDTree(g[0]) for g in grid] if grid else []
+    xs = []
+    th = tt = 0.0
+    with Progress(T, "train: track hand + object", enabled=progress) as bar:
+        for k, i in enumerate(F):
+            a = time.perf_counter()
+            rgb, dep = (rgb0, dep0) if k == 0 else (cap.color(i), cap.depth(i))
+            roi = _hand_roi(cap, hm, xs[-2:] if xs else [x0])
+            mask = sk.segment(rgb, dep, roi)
+            tm["read+skin"] = tm.get("read+skin", 0.0) + time.perf_counter() - a
+            a = time.perf_counter()
+            if i in label_at:
+                x = hm.fit_joints(label_at[i]["joints_world"], xs[-1] if xs else None)
+                tracker.anchor = x[6:].copy()
+                obs = tracker.observe(mask, dep, x)
+                if k:
+                    x = tracker.refine(x, x, obs) if False else x
+            else:
+                xp = predict(xs[-2:]) if len(xs) >= 2 else xs[-1]
+                x, obs = tracker.step(xp, xs[-1], mask, dep)
+            xs.append(x)
+            X[k] = x
+            hand_pts[k] = obs.n_raw
+            th += time.perf_counter() - a
+            a = time.perf_counter()
+            if k:
+                roi = np.zeros((cap.height, cap.width), bool)
+                for h in hyps:
+                    c = h["poses"][k - 1][:3, :3] @ obj.rigid_pts.mean(0) + h["poses"][k - 1][:3, 3]
+                    roi |= _sphere_roi(cap, c, obj.radius + 0.03)
+            else:
+                roi = None
+            pts, idx = _object_candidates(cap, dep, mask, hm, x, planes, roi)
+            if k == 0:
+                sel = _seed_component(pts, hm.joints(x)[JOINTS.index("palm")], obj)
+                if sel.sum() < 30:
+                    raise InputError("cannot find the object in the first frame (no non-skin surface near the hand "
+                                     "off the background planes)", cap.root)
+                a0 = _rest_value(obj)
+                hyps = [{"poses": np.zeros((T, 4, 4)), "art": np.zeros(T), "rmse": np.zeros(T), "score": 0.0,
+                         "init": P} for P, _ in geometry.initial_pose(pts[sel], obj, up, {arts[0]: a0} if arts else {})]
+            for h in hyps:
+                _track_object(h, k, pts, obj, grid, trees, a0 if k == 0 else None)
+            cand_pts.append(pts)
+            obj_idx.append(idx)
+            tt += time.perf_counter() - a
+            bar.update()
+    best = min(hyps, key=lambda h: h["score"])
+    hyp_scores = [round(h["score"] / T * 1000, 4) for h in hyps]
+    poses, art, fit_rmse = best["poses"], best["art"], best["rmse"]
+    obj_idx = [idx[_near(p, poses[k], obj)] for k, (p, idx) in enumerate(zip(cand_pts, obj_idx))]
+    for k, p in enumerate(cand_pts):
+        p = p[_near(p, poses[k], obj)]
+        inv = np.linalg.inv(poses[k])
+        obj_scans.append(p @ inv[:3, :3].T + inv[:3, 3])
+    del cand_pts
+    tm["track_hand"] = th
+    tm["object_pose"] = tt
+    if np.mean(hand_pts < 50) > 0.5:
+        raise InputError("the hand is not visible in most frames (no skin-coloured surface found)", cap.root)
+
+    _say(progress, "object states (distance matrix, change points)")
+    # -- stage 4: object states --------------------------------------------------------------------
+    t = time.perf_counter()
+    frames = np.asarray(F)
+    sub_scans = [s[np.linspace(0, len(s) - 1, min(len(s), 500)).astype(int)] if len(s) else s for s in obj_scans]
+    D = states.distance_matrix(sub_scans)
+    cstd = states.column_std(D)
+    if obj.rigid:
+        signal = np.linalg.norm(poses[:, :3, 3] - np.median(poses[: max(3, T // 10), :3, 3], axis=0), axis=1)
+        seg = _rigid_states(signal, frames, cap.fps, D)
+        state_names = ["still", "moving"]
+        st_ranges = {}
+    else:
+        name = arts[0]
+        sv = {s: v[name] for s, v in obj.model.state_values.items()}
+        signal = art
+        seg = states.segment(signal, sv, D, frames, cap.fps)
+        state_names = seg["state_names"]
+        st_ranges = states.ranges(signal, seg["labels"], state_names)
+    tm["states"] = time.perf_counter() - t
+
+    _say(progress, "partial meshes (TSDF) and per-frame ICP fit")
+    # -- stage 3 (offline): partial mesh per extreme state, final ICP fit ---------------------------
+    t = time.perf_counter()
+    meshes = {}
+    masks = {}
+    for k, i in enumerate(F):
+        masks[i] = geometry.mask_from_points(cap, obj_idx[k])
+    state_meshes = {}
+    for si, sname in enumerate(state_names):
+        ks = np.flatnonzero(seg["labels"] == si)
+        if not len(ks):
+            continue
+        use = ks[np.linspace(0, len(ks) - 1, min(len(ks), 40)).astype(int)]
+        v, f = geometry.fuse_state(cap, [F[k] for k in use], {F[k]: poses[k] for k in use}, masks, obj)
+        if len(f):
+            meshes[sname] = geometry.canonical_glb(v, f)
+            state_meshes[si] = v
+    for k in range(T):
+        si = int(seg["labels"][k])
+        if si in state_meshes and len(obj_scans[k]) >= 30 and len(state_meshes[si]) > 100:
+            mv = state_meshes[si]
+            if not hasattr(_fit_cache, str(si)):
+                nrm = _vertex_normals(mv)
+                setattr(_fit_cache, str(si), (cKDTree(mv), nrm))
+            tree, nrm = getattr(_fit_cache, str(si))
+            s = obj_scans[k]
+            s = s[np.linspace(0, len(s) - 1, min(len(s), 800)).astype(int)]
+            dT, rmse, frac = geometry.icp(s, mv, nrm, np.eye(4), tree=tree, iterations=10, max_dist=0.005,
+                                          final_dist=0.003, trim=0.9)
+            poses[k] = poses[k] @ np.linalg.inv(dT)
+    for si in list(state_meshes):
+        if hasattr(_fit_cache, str(si)):
+            delattr(_fit_cache, str(si))
+    tm["fusion+fit"] = time.perf_counter() - t
+
+    _say(progress, "hand transition intervals (PCA) and pose prior")
+    # -- stage 5: hand transition intervals + pose prior --------------------------------------------
+    t = time.perf_counter()
+    angles = X[:, 6:]
+    proj, comps, mean, var = intervals.pca(angles)
+    mids = [tr["midpoint"] for tr in seg["transitions"]]
+    mid_idx = [float(np.interp(m, frames, np.arange(T))) for m in mids]
+    hints = intervals.hand_intervals(proj[:, 0], mid_idx, cap.fps)
+    wrists = np.array([hm.wrist_matrix(x) for x in X])
+    joints = np.array([hm.joints(x) for x in X])
+    inv_poses = np.linalg.inv(poses)
+    wrist_obj = inv_poses @ wrists
+    joints_obj = np.einsum("tij,tnj->tni", inv_poses[:, :3, :3], joints) + inv_poses[:, None, :3, 3]
+    arrays = {}
+    rest_t = np.asarray(cap.hand_model["rest_translations"], float)
+    rest_q = np.asarray(cap.hand_model["rest_rotations"], float)
+    arrays["demonstrator/rest_translations"] = _r(rest_t)
+    arrays["demonstrator/rest_rotations"] = _r(rest_q)
+    for si, sname in enumerate(state_names):
+        ks = np.flatnonzero(seg["labels"] == si)
+        arrays[f"prior/{sname}/angles"] = _r(angles[ks])
+        arrays[f"prior/{sname}/wrist"] = _r(wrist_obj[ks])
+        arrays[f"prior/{sname}/joints"] = _r(joints_obj[ks])
+    meta_trans = []
+    for k, (tr, mi, hs) in enumerate(zip(seg["transitions"], mid_idx, hints)):
+        lo = min([h["start_frame"] for h in hs], default=int(mi - cap.fps))
+        hi = max([h["end_frame"] for h in hs], default=int(mi + cap.fps))
+        lo, hi = max(0, lo), min(T - 1, hi)
+        ks = np.arange(lo, hi + 1)
+        arrays[f"transition/{k}/times"] = _r((frames[ks] - tr["midpoint"]) / cap.fps)
+        arrays[f"transition/{k}/angles"] = _r(angles[ks])
+        arrays[f"transition/{k}/wrist"] = _r(wrist_obj[ks])
+        arrays[f"transition/{k}/joints"] = _r(joints_obj[ks])
+        meta_trans.append({"from": tr["from"], "to": tr["to"], "duration": tr["duration"], "count": 1,
+                           "midpoint_time": round(tr["midpoint"] / cap.fps, 6),
+                           "hand_intervals": [{"start": h["start"], "end": h["end"], "key_poses": h["key_poses"]}
+                                              for h in hs]})
+    # same from/to observed several times: count them
+    pairs = {}
+    for t_ in meta_trans:
+        pairs[(t_["from"], t_["to"])] = pairs.get((t_["from"], t_["to"]), 0) + 1
+    for t_ in meta_trans:
+        t_["count"] = pairs[(t_["from"], t_["to"])]
+    arrays["track/frames"] = frames.astype(np.int64)
+    arrays["track/hand_pose"] = _r(X)
+    arrays["track/joints"] = _r(joints)
+    arrays["track/object_pose"] = _r(poses)
+    arrays["track/articulation"] = _r(art)
+    arrays["track/state"] = np.asarray(seg["labels"], np.int64)
+    arrays["track/distance_matrix"] = np.round(D, 6).astype(np.float32)
+    arrays["track/distance_std"] = np.round(cstd, 6).astype(np.float32)
+    arrays["track/pca_projection"] = _r(proj)
+    tm["intervals"] = time.perf_counter() - t
+
+    _say(progress, "writing the package")
+    # -- package -------------------------------------------------------------------------------------
+    t = time.perf_counter()
+    art_meta = []
+    for a in obj.articulations:
+        art_meta.append({"name": a["name"], "node": a["node"], "type": a["type"], "axis": a["axis"],
+                         "range": a["range"], "states": a.get("states", {})})
+    st_meta = []
+    for sname in state_names:
+        if obj.rigid:
+            st_meta.append({"name": sname, "kind": "motion", "ranges": {}})
+        else:
+            r = st_ranges.get(sname)
+            st_meta.append({"name": sname, "kind": "articulation", "ranges": {arts[0]: r} if r else {}})
+    metrics = {"frames": int(cap.n_frames), "frames_used": T, "frames_skipped": list(map(int, cap.skipped)),
+               "labelled_frames": [l["frame"] for l in labels],
+               "hand_points_median": int(np.median(hand_pts)),
+               "object_fit_rmse_mm": round(float(np.median(fit_rmse[fit_rmse > 0]) * 1000) if (fit_rmse > 0).any() else 0.0, 4),
+               "transitions": len(meta_trans), "pca_explained": [round(float(v), 5) for v in var],
+               "change_points": seg["change_points"]}
+    anatomy = cap.hand_model.get("anatomy") or {}
+    meta = {"object": cap.object_id, "articulations": art_meta, "states": st_meta, "transitions": meta_trans,
+            "demonstrator": {"anatomy": anatomy, "dofs": cap.hand_model.get("dofs"),
+                             "segments": cap.hand_model.get("segments"), "side": cap.hand_model.get("side", "right")},
+            "fps": cap.fps,
+            "provenance": {"capture": cap.root.resolve().name, "tool_version": __version__,
+                           "trainer": "hoconv_plugins.capture_ingest", "metrics": metrics}}
+    pkg = ObjectPackage(meta, arrays, meshes)
+    tm["package"] = time.perf_counter() - t
+    total = time.perf_counter() - t0
+    report = {"capture": str(cap.root), "frames": T, "seconds": round(total, 3), "fps": round(T / max(total, 1e-9), 3),
+              "stages": {k: round(v, 4) for k, v in tm.items()},
+              "stage_share": {k: round(v / total, 4) for k, v in tm.items()},
+              "skin": sk.as_dict(), "planes": len(planes), "object_hypotheses_mean_fit_mm": hyp_scores, "tracking": dict(tracker.stats),
+              "states": {"segments": seg["segments"], "transitions": seg["transitions"],
+                         "change_points": seg["change_points"], "ranges": st_ranges},
+              "intervals": hints, "metrics": metrics}
+    if report_dir is not None:
+        from .report import write_report
+        write_report(report_dir, report, D, cstd, proj, seg, hints, frames, cap.fps, signal)
+    return pkg, report
+
+
+def _hand_roi(cap, hm, xs, margin=40):
+    """(v0, v1, u0, u1) image box around the last hand poses (pixels)."""
+    J = np.vstack([hm.joints(x) for x in xs])
+    uv = cap.project(J)
+    u0, u1 = int(uv[:, 0].min()) - margin, int(uv[:, 0].max()) + margin
+    v0, v1 = int(uv[:, 1].min()) - margin, int(uv[:, 1].max()) + margin
+    return max(v0, 0), min(max(v1, 0), cap.height), max(u0, 0), min(max(u1, 0), cap.width)
+
+
+class _FitCache:
+    pass
+
+
+_fit_cache = _FitCache()
+
+
+def _vertex_normals(v):
+    tree = cKDTree(v)
+    _, nn = tree.query(v, k=min(10, len(v)))
+    P = v[nn] - v[nn].mean(1, keepdims=True)
+    C = np.einsum("nki,nkj->nij", P, P)
+    w, V = np.linalg.eigh(C)
+    return V[:, :, 0]
+
+
+def _up(planes, cap) -> np.ndarray:
+    """Unit 'up' (table normal, towards the camera) from the largest plane."""
+    if not planes:
+        return np.array([0.0, 1.0, 0.0])
+    n, d = planes[0]
+    cam = cap.camera_pose[:3, 3]
+    return n if n @ cam + d > 0 else -n
+
+
+def _near(pts, pose, obj) -> np.ndarray:
+    c = pose[:3, :3] @ obj.rigid_pts.mean(0) + pose[:3, 3]
+    return np.linalg.norm(pts - c, axis=1) < obj.radius + 0.02
+
+
+def _track_object(h, k, pts, obj, grid, trees, a_init):
+    """One frame of online object registration for hypothesis ``h``: ICP of the frame's object
+    points onto the declared model at the last articulation value (constant-velocity prediction),
+    then the articulation value by a grid search; accumulates the hypothesis' fit score."""
+    P = h["poses"]
+    if k == 0:
+        pose, a_prev = h["init"], a_init
+    else:
+        pose, a_prev = P[k - 1], h["art"][k - 1]
+        if k >= 2:
+            pose = (P[k - 1] @ np.linalg.inv(P[k - 2])) @ P[k - 1]
+    pts = pts[_near(pts, pose, obj)]
+    sub = pts[np.linspace(0, len(pts) - 1, min(len(pts), 400)).astype(int)] if len(pts) else pts
+    score = 0.01
+    if len(sub) >= 30:
+        gi = _grid_index(grid, a_prev)
+        if grid and k:                  # articulation first (at the predicted pose), then ICP on that model
+            gi, _ = _search_articulation(grid, trees, sub, np.linalg.inv(pose))
+        tgt, nrm = (grid[gi][0], grid[gi][1]) if grid else (obj.rigid_pts, obj.rigid_nrm)
+        Tinv, rmse, frac = geometry.icp(sub, tgt, nrm, np.linalg.inv(pose), tree=trees[gi] if grid else None,
+                                        iterations=12, max_dist=0.015, final_dist=0.004, trim=0.85)
+        pose = np.linalg.inv(Tinv)
+        h["rmse"][k] = rmse
+        loc = sub @ Tinv[:3, :3].T + Tinv[:3, 3]
+        if grid:
+            gi, sc = _search_articulation(grid, trees, sub, Tinv)
+            a_prev = _refine_value(grid, sc, gi)
+            score = float(sc[gi])
+        else:
+            if getattr(obj, "_tree", None) is None:
+                obj._tree = cKDTree(obj.rigid_pts)
+            d, _ = obj._tree.query(loc, k=1, distance_upper_bound=0.008)
+            score = float(np.mean(np.minimum(d, 0.008)))
+    h["score"] += score
+    P[k] = pose
+    h["art"][k] = a_prev
+
+
+def _search_articulation(grid, trees, pts, Tinv):
+    """(best grid index, scores): mean truncated distance of the points (object frame via Tinv)
+    to the declared model posed at every grid value of the state articulation."""
+    loc = pts @ Tinv[:3, :3].T + Tinv[:3, 3]
+    sc = np.array([np.mean(np.minimum(t.query(loc, k=1, distance_upper_bound=0.008)[0], 0.008)) for t in trees])
+    return int(np.argmin(sc)), sc
+
+
+def _sphere_roi(cap, c, r) -> np.ndarray:
+    """(H, W) bool: the image of a sphere (centre c, radius r, world)."""
+    u, v, z = cap.project(c[None])[0]
+    z = max(z, 0.05)
+    rp = cap.K[0, 0] * r / z + 4
+    m = np.zeros((cap.height, cap.width), bool)
+    m[max(int(v - rp), 0):max(int(v + rp) + 1, 0), max(int(u - rp), 0):max(int(u + rp) + 1, 0)] = True
+    return m
+
+
+def _object_candidates(cap, dep, mask, hm, x, planes, roi=None):
+    keep_px = ~geometry.dilate(mask, 3)
+    if roi is not None:
+        keep_px &= roi
+    pts, idx = cap.backproject(dep, keep_px)
+    if not len(pts):
+        return pts, idx
+    keep = geometry.off_planes(pts, planes)
+    W = hm.wrist_matrix(x)
+    rel = pts - W[:3, 3]
+    lz = rel @ W[:3, 2]
+    radial = np.linalg.norm(rel - lz[:, None] * W[:3, 2], axis=1)
+    keep &= ~((lz > -0.005) & (radial < 0.07))             # the arm behind the wrist
+    near = np.linalg.norm(rel, axis=1) < 0.25
+    cand = np.flatnonzero(keep & near)
+    if len(cand):
+        d, _, _, _ = hm.distances(hm.fk(x).world, pts[cand])
+        keep[cand[d < 0.006]] = False
+    return pts[keep], idx[keep]
+
+
+def _seed_component(pts, palm, obj) -> np.ndarray:
+    """Points of the connected (1 cm voxels) component nearest the palm of object-like size."""
+    if len(pts) < 30:
+        return np.zeros(len(pts), bool)
+    from scipy import ndimage
+    v = np.floor((pts - pts.min(0)) / 0.01).astype(int)
+    shape = v.max(0) + 1
+    occ = np.zeros(shape, bool)
+    occ[v[:, 0], v[:, 1], v[:, 2]] = True
+    lab, n = ndimage.label(occ, structure=np.ones((3, 3, 3)))
+    pl = lab[v[:, 0], v[:, 1], v[:, 2]]
+    best, bd = None, np.inf
+    for c in range(1, n + 1):
+        m = pl == c
+        if m.sum() < 30:
+            continue
+        p = pts[m]
+        ext = np.linalg.norm(p.max(0) - p.min(0))
+        if ext > 3.0 * obj.radius + 0.02:
+            continue
+        d = float(np.min(np.linalg.norm(p - palm, axis=1)))
+        if d < bd:
+            best, bd = m, d
+    return best if best is not None else np.zeros(len(pts), bool)
+
+
+def _articulation_grid(obj, n: int = 41):
+    if obj.rigid:
+        return []
+    name = obj.state_articulations[0]
+    a = next(a for a in obj.articulations if a["name"] == name)
+    lo, hi = a["range"]
+    out = []
+    for v in np.linspace(lo, hi, n):
+        P, N = obj.posed({name: float(v)})
+        out.append((P, N, float(v)))
+    return out
+
+
+def _grid_index(grid, value) -> int:
+    if not grid:
+        return 0
+    return int(np.argmin([abs(g[2] - value) for g in grid]))
+
+
+def _refine_value(grid, score, gi) -> float:
+    """Parabolic interpolation of the grid minimum."""
+    if 0 < gi < len(grid) - 1:
+        s0, s1, s2 = score[gi - 1], score[gi], score[gi + 1]
+        den = s0 - 2 * s1 + s2
+        off = 0.5 * (s0 - s2) / den if np.isfinite(den) and den > 1e-12 else 0.0
+        step = grid[1][2] - grid[0][2]
+        return float(grid[gi][2] + np.clip(off, -0.5, 0.5) * step)
+    return float(grid[gi][2])
+
+
+def _rest_value(obj) -> float:
+    if obj.rigid:
+        return 0.0
+    a = next(a for a in obj.articulations if a["name"] == obj.state_articulations[0])
+    return float(min(max(0.0, a["range"][0]), a["range"][1]))
+
+
+def _rigid_states(signal, frames, fps, D, thr: float = 0.004) -> dict:
+    """still / moving of a rigid object from its displacement (m) from the resting pose
+    (median-filtered; threshold above the resting noise; runs shorter than 6 frames merged)."""
+    from scipy.ndimage import median_filter
+    T = len(signal)
+    signal = median_filter(np.asarray(signal, float), size=5, mode="nearest") if T >= 5 else np.asarray(signal, float)
+    thr = max(thr, 5.0 * float(np.median(signal[: max(3, T // 10)])))
+    moving = signal > thr
+    # hysteresis / debounce: runs shorter than 3 frames are noise
+    lab = moving.astype(int)
+    runs = []
+    for t in range(T):
+        if runs and runs[-1][0] == lab[t]:
+            runs[-1][2] = t
+        else:
+            runs.append([lab[t], t, t])
+    for r in runs:
+        if r[2] - r[1] + 1 < 6 and len(runs) > 1:
+            lab[r[1]:r[2] + 1] = 1 - r[0]
+    cps = states.change_points(np.column_stack([signal]), min_size=3) if T > 8 else [T]
+    trans = []
+    for t in range(1, T):
+        if lab[t] != lab[t - 1]:
+            # onset: walk back to where the displacement left the noise floor
+            if lab[t] == 1:
+                k = t
+                floor = np.median(signal[lab == 0]) if (lab == 0).any() else 0.0
+                while k > 1 and signal[k - 1] > floor + 0.5 * (thr - floor) and signal[k - 1] < signal[k]:
+                    k -= 1
+                mid = k - 0.5
+            else:
+                k = t
+                floor = np.median(signal[lab == 0]) if (lab == 0).any() else 0.0
+                mid = t - 0.5
+            trans.append({"from": "still" if lab[t] else "moving", "to": "moving" if lab[t] else "still",
+                          "start": int(frames[max(t - 1, 0)]), "end": int(frames[t]),
+                          "midpoint": round(float(np.interp(mid, np.arange(T), frames)), 4),
+                          "duration": round(1.0 / fps, 6)})
+    segs = [{"start": int(frames[r[1]]), "end": int(frames[r[2]]), "state": "moving" if r[0] else "still"} for r in runs]
+    return {"labels": lab, "segments": segs, "transitions": trans, "change_points": [int(frames[c - 1]) for c in cps],
+            "state_names": ["still", "moving"]}

@@ -1,0 +1,218 @@
+"""keyposes pass (paper IV-C, issue 5 item 2): the hand key frames of the animation.
+
+(a) **Contact key poses**: for each artist contact (``time``, ``finger``, target), the hand pose
+whose ``*_tip`` joint reaches the target (within ``tip_tolerance``, 1 mm), that stays close to
+the hand poses observed in the object's state at that time (seeded from the nearest observed
+pose, penalised for moving away from it) and whose surface does not enter the object's mesh
+(the artist's mesh from the asset, posed at that time). The paper runs belief propagation on
+the hand graph; here a Levenberg-Marquardt solve on the 26 DOFs does the same job
+(:func:`geometry.solve_pose`). An unreachable contact is an error, or with
+``allow_unreachable`` a warning keeping the best pose.
+
+(b) **Transition key frames**: each object transition of the animation is matched with the
+package's transition between the same states; the observed hand interval is placed around the
+animation's own transition midpoint at the package's offsets, stretched by the ratio of the
+animation's transition duration to the observed one (``stretch`` = 1 keeps the offsets exactly),
+giving a segment (the replay, refined by the blend pass) with key frames at its start and end.
+
+The end key of a segment is the pose the blend pass steers to (equation (3)'s Theta_1): the start
+pose of the next segment when no contact key lies in between, else the replay's own end pose.
+
+Options (defaults): ``tip_tolerance`` 0.001 m, ``clearance`` 0.0002 m, ``min_stretch`` 0.25,
+``max_stretch`` 4.0, ``allow_unreachable`` False.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from hoconv.errors import InputError
+from hoconv.hand import JOINT_INDEX
+
+from . import geometry as geo
+from .state import Key, Segment, SynthState, replace
+
+DEFAULTS = {"tip_tolerance": 0.001, "clearance": 0.0002, "min_stretch": 0.25, "max_stretch": 4.0,
+            "allow_unreachable": False, "max_wrist_move": 0.06}
+
+
+def state_prior(package, state: str | None):
+    """(angles (N, 20), wrist (N, 4, 4), joints (N, 26, 3)) observed in ``state`` (all states
+    pooled if it has none)."""
+    a = package.arrays
+    names = [s["name"] for s in package.states]
+    order = ([state] if state in names else []) + [n for n in names if n != state]
+    for n in order:
+        if f"prior/{n}/angles" in a and len(a[f"prior/{n}/angles"]):
+            if n == state:
+                return a[f"prior/{n}/angles"], a[f"prior/{n}/wrist"], a[f"prior/{n}/joints"]
+            break
+    ang = [a[f"prior/{n}/angles"] for n in names if f"prior/{n}/angles" in a]
+    if not ang or not sum(len(x) for x in ang):
+        raise InputError("the package holds no observed hand poses (prior/<state>/*)", package.path)
+    return (np.concatenate(ang), np.concatenate([a[f"prior/{n}/wrist"] for n in names if f"prior/{n}/angles" in a]),
+            np.concatenate([a[f"prior/{n}/joints"] for n in names if f"prior/{n}/angles" in a]))
+
+
+def medoid_pose(package, state, ref) -> np.ndarray:
+    """The most typical observed pose of ``state`` (closest to the mean joint positions)."""
+    ang, wr, jn = state_prior(package, state)
+    mean = jn.mean(axis=0)
+    i = int(np.argmin(np.linalg.norm(jn - mean, axis=2).mean(axis=1)))
+    return geo.make_pose(wr[i], ang[i], ref)
+
+
+def _nearest_state(track, frame: int):
+    s = track.state
+    if s[frame] >= 0:
+        return track.state_names[s[frame]]
+    known = np.flatnonzero(s >= 0)
+    if not len(known):
+        return None
+    return track.state_names[s[known[np.argmin(np.abs(known - frame))]]]
+
+
+def place_segments(state: SynthState, opts: dict) -> list[Segment]:
+    pkg, track = state.package, state.track
+    t0, t1 = float(track.times[0]), float(track.times[-1])
+    segs, warnings = [], []
+    for tr in track.transitions:
+        cands = [(k, t) for k, t in enumerate(pkg.transitions) if t.get("from") == tr.src and t.get("to") == tr.dst]
+        if not cands:
+            warnings.append(f"no observed hand transition {tr.src} -> {tr.dst} in the package; the hand holds its pose")
+            continue
+        dur = tr.end - tr.start
+        k, pt = min(cands, key=lambda c: abs(float(c[1].get("duration", 0.0)) - dur))
+        obs = float(pt.get("duration", 0.0))
+        s = dur / obs if obs > 1e-6 and dur > 1e-6 else 1.0
+        s = float(np.clip(s, opts["min_stretch"], opts["max_stretch"]))
+        a = pkg.arrays
+        if f"transition/{k}/times" not in a:
+            warnings.append(f"package transition {k} has no observed hand arrays")
+            continue
+        rel = np.asarray(a[f"transition/{k}/times"], np.float64)
+        hi = pt.get("hand_intervals") or [{"start": float(rel[0]), "end": float(rel[-1])}]
+        lo_r, hi_r = min(h["start"] for h in hi), max(h["end"] for h in hi)
+        sel = (rel >= lo_r - 1e-9) & (rel <= hi_r + 1e-9)
+        if sel.sum() < 2:
+            continue
+        placed = tr.midpoint + s * rel[sel]
+        poses = geo.make_pose(a[f"transition/{k}/wrist"][sel], a[f"transition/{k}/angles"][sel], state.ref)
+        poses[:, 3:6] = geo.continuous_rotvec(poses[:, 3:6])
+        inside = (placed >= t0 - 1e-9) & (placed <= t1 + 1e-9)
+        if inside.sum() < 2:
+            warnings.append(f"transition {tr.src} -> {tr.dst} at {tr.midpoint:.2f} s: its hand interval lies outside the animation")
+            continue
+        placed, poses = placed[inside], poses[inside]
+        segs.append(Segment(float(placed[0]), float(placed[-1]), placed, poses, poses[-1].copy(),
+                            {"index": k, "from": tr.src, "to": tr.dst, "midpoint": tr.midpoint, "stretch": s,
+                             "offsets": [float(lo_r), float(hi_r)]}))
+    segs.sort(key=lambda g: g.start)
+    # no overlaps: a later segment starts where the earlier one is cut
+    out = []
+    for g in segs:
+        if out and g.start < out[-1].end:
+            p = out[-1]
+            keep = p.times < g.start
+            if keep.sum() >= 2:
+                out[-1] = replace(p, end=float(p.times[keep][-1]), times=p.times[keep], poses=p.poses[keep],
+                                  theta1=p.poses[keep][-1].copy())
+            else:
+                out.pop()
+        out.append(g)
+    return out, warnings
+
+
+def solve_contact(state: SynthState, hand, contact, seeds, opts, surface, sdf, prior_pose=None):
+    """Best pose (26,) for ``contact`` from several seed poses; (pose, info)."""
+    tip = JOINT_INDEX[f"{contact.finger}_tip"]
+    part_tf = state.track.part_tf[contact.frame] if sdf is not None else None
+    best = None
+    for seed in seeds[:2]:
+        # stage A: reach without entering the object; stage B (only if A misses the target):
+        # from there with the tip given priority (10x the intersection weight)
+        x, info = geo.solve_pose(hand, seed, state.ref, tips={tip: contact.target_obj},
+                                 prior=seed if prior_pose is None else prior_pose, sdf=sdf, part_tf=part_tf,
+                                 surface=surface, clearance=opts["clearance"], exclude_from_pen=(tip,),
+                                 iters=opts.get("iterations", 15))
+        if info["tip_error"] > opts["tip_tolerance"] * 0.5:
+            x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj},
+                                     prior=seed if prior_pose is None else prior_pose, sdf=sdf, part_tf=part_tf,
+                                     surface=surface, clearance=opts["clearance"], exclude_from_pen=(tip,),
+                                     iters=10, tip_weight=3000.0)
+        info["wrist_move"] = float(np.linalg.norm(x[:3] - seed[:3]))
+        score = max(info["tip_error"] - opts["tip_tolerance"], 0.0) * 1e3 + info["penetration"] * 1e2 + info["cost"] * 1e-6
+        if best is None or score < best[2]:
+            best = (x, info, score)
+        if info["tip_error"] <= opts["tip_tolerance"] * 0.5 and info["penetration"] <= 0.002:
+            break
+    return best[0], best[1]
+
+
+def check_reach(contact, info, opts, warnings: list, path=None):
+    """Unreachable: the tip misses the target by more than ``tip_tolerance``, or reaching it
+    moves the wrist more than ``max_wrist_move`` from every observed pose of that state."""
+    move = info.get("wrist_move", 0.0)
+    limit = opts.get("max_wrist_move", DEFAULTS["max_wrist_move"])
+    if info["tip_error"] > opts["tip_tolerance"] or move > limit:
+        why = (f"the best pose misses it by {info['tip_error'] * 1000:.1f} mm" if info["tip_error"] > opts["tip_tolerance"]
+               else f"the wrist would have to leave the observed poses by {move * 100:.0f} cm")
+        msg = f"contact at {contact.time:g} s ({contact.finger} on {contact.label}) is unreachable by the hand: {why}"
+        if not opts["allow_unreachable"]:
+            raise InputError(msg + " (use --allow-unreachable to keep the best pose)", path)
+        warnings.append(msg)
+
+
+def keyposes(**options):
+    opts = {**DEFAULTS, **{k: v for k, v in options.items() if k in DEFAULTS and v is not None}}
+
+    def keyposes_pass(state: SynthState) -> SynthState:
+        track, pkg = state.track, state.package
+        segs, warnings = place_segments(state, opts)
+        keys = []
+        for g in segs:
+            keys.append(Key(g.start, "transition_start", g.poses[0].copy(), {"segment": g.transition}))
+        # contact key poses, in the demonstrator's anatomy
+        sdf = state.options.get("_sdf")
+        surface = geo.HandSurface(state.hand)
+        for c in track.contacts:
+            st = _nearest_state(track, c.frame)
+            ang, wr, jn = state_prior(pkg, st)
+            tip = JOINT_INDEX[f"{c.finger}_tip"]
+            d = np.linalg.norm(jn[:, tip] - c.target_obj, axis=1)
+            order = np.argsort(d, kind="stable")[:2]
+            seeds = [geo.make_pose(wr[i], ang[i], state.ref) for i in order]
+            for g in segs:
+                if g.start <= c.time <= g.end:
+                    j = int(np.argmin(np.abs(g.times - c.time)))
+                    seeds.insert(0, g.poses[j].copy())
+            x, info = solve_contact(state, state.hand, c, seeds, opts, surface, sdf)
+            # the wrist's excursion is checked here (anatomy-independent); the tip error after
+            # retargeting, on the output hand
+            check_reach(c, {"tip_error": 0.0, "wrist_move": info["wrist_move"]}, opts, warnings,
+                        state.options.get("_path"))
+            keys.append(Key(c.time, "contact", x, {"finger": c.finger, "target": c.target_obj.tolist(),
+                                                    "label": c.label, "frame": c.frame, "state": st,
+                                                    "demonstrator_tip_error": info["tip_error"]}))
+        # segment ends: Theta_1 = start of the next segment unless a contact key comes first
+        keys.sort(key=lambda k: (k.time, k.kind))
+        out_segs = []
+        for g in segs:
+            nxt = [k for k in keys if k.time >= g.end - 1e-9 and k.kind in ("contact", "transition_start")
+                   and not (k.kind == "transition_start" and abs(k.time - g.start) < 1e-9)]
+            theta1 = g.poses[-1].copy()
+            if nxt and nxt[0].kind == "transition_start":
+                theta1 = nxt[0].pose.copy()
+            out_segs.append(replace(g, theta1=theta1))
+            keys.append(Key(g.end, "transition_end", theta1, {"segment": g.transition}))
+        if not segs and not any(abs(k.time - track.times[0]) < 1e-9 for k in keys):
+            st = _nearest_state(track, 0)
+            keys.append(Key(float(track.times[0]), "state", medoid_pose(pkg, st, state.ref), {"state": st}))
+        keys.sort(key=lambda k: (k.time, k.kind))
+        return replace(state, keys=tuple(keys), segments=tuple(out_segs), warnings=state.warnings + tuple(warnings))
+
+    keyposes_pass.__name__ = "keyposes"
+    return keyposes_pass
+
+
+keyposes.name = "keyposes"
+keyposes.defaults = DEFAULTS

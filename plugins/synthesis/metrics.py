@@ -1,0 +1,187 @@
+"""Quality figures of a synthesised hand (DESIGN.md section 9 definitions).
+
+* ``contact_error_mm``: per contact, the distance from the finger's ``*_tip`` joint to the
+  target at the contact time (and the maximum);
+* ``penetration_max_mm`` / ``penetration_mean_mm``: the largest depth of a skinned hand vertex
+  inside the object's mesh over all frames / the mean over frames of the per-frame maximum (every
+  vertex of the rig's skin; joints whose vertices cannot reach the object are skipped by a
+  bounding-sphere test, which is exact);
+* ``slip_mm``: while the object moves, the drift in the object's frame of the fingertips that
+  hold it (within 5 mm of its surface in every frame of that motion);
+* ``max_rotation_step_deg``: the largest per-frame change of a finger joint's local rotation, and
+  ``max_wrist_step_deg`` of the wrist's rotation in the object's frame; ``key_step_deg``: the
+  largest finger step at key frames (a jump from blending would show there);
+* ``sparc``: spectral arc length of the mean fingertip speed (closer to 0 is smoother).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from hoconv import so3
+from hoconv.hand import JOINTS
+
+from . import geometry as geo
+from .track import motion_states
+
+TOUCH = 0.005
+
+
+def sparc(speed, fs: float, padlevel: int = 4, fc: float = 10.0, amp_th: float = 0.05) -> float:
+    """SPARC (Balasubramanian et al. 2015) of a speed profile sampled at ``fs``."""
+    speed = np.asarray(speed, dtype=np.float64)
+    if len(speed) < 4 or not np.any(speed > 1e-9):
+        return 0.0
+    nfft = int(2 ** (np.ceil(np.log2(len(speed))) + padlevel))
+    f = np.arange(nfft) / nfft * fs
+    M = np.abs(np.fft.fft(speed, nfft))
+    M = M / M.max()
+    sel = f <= fc
+    f, M = f[sel], M[sel]
+    inx = np.flatnonzero(M >= amp_th)
+    f, M = f[inx[0]:inx[-1] + 1], M[inx[0]:inx[-1] + 1]
+    if len(f) < 2:
+        return 0.0
+    return float(-np.sum(np.sqrt((np.diff(f) / (f[-1] - f[0])) ** 2 + np.diff(M) ** 2)))
+
+
+class Penetration:
+    """Per-frame maximum depth of the rig's skin inside the object's meshes."""
+
+    def __init__(self, rig, sdf):
+        self.rig, self.sdf = rig, sdf
+        w = np.asarray(rig.skin_weights)
+        j = np.asarray(rig.skin_joints)
+        self.dom = j[np.arange(len(j)), np.argmax(w, axis=1)]
+        self.ibind = rig.inverse_binds()
+        rest = np.asarray(rig.vertices)
+        rw = rig.rest_world()
+        self.groups = []
+        for k in range(26):
+            idx = np.flatnonzero(self.dom == k)
+            if not len(idx):
+                continue
+            local = rest[idx] @ self.ibind[k][:3, :3].T + self.ibind[k][:3, 3]
+            c = local.mean(0)
+            r = float(np.max(np.linalg.norm(local - c, axis=1))) + 0.015  # LBS slack
+            self.groups.append((k, idx, c, r))
+        del rw
+
+    def per_frame(self, jw_obj, part_tf) -> np.ndarray:
+        """(T,) max depth (m, >= 0) for joint transforms in the object's frame (T, 26, 4, 4)."""
+        T = len(jw_obj)
+        out = np.zeros(T)
+        if self.sdf is None or not len(self.sdf):
+            return out
+        W = np.asarray(self.rig.skin_weights)
+        J = np.asarray(self.rig.skin_joints)
+        V = np.asarray(self.rig.vertices)
+        gj = np.array([g[0] for g in self.groups])
+        gc = np.stack([g[2] for g in self.groups])
+        gr = np.array([g[3] for g in self.groups])
+        jg = jw_obj[:, gj]
+        centres = np.einsum("tgij,gj->tgi", jg[..., :3, :3], gc) + jg[..., :3, 3]
+        dc = batched_sd(self.sdf, centres.reshape(-1, 3), np.repeat(np.arange(T), len(gj)), part_tf, 0.05)
+        near = dc.reshape(T, len(gj)) < gr[None]
+        inv = np.linalg.inv(part_tf)  # (T, P, 4, 4)
+        K = len(self.sdf.scenes)
+        locs, fids = [[] for _ in range(K)], [[] for _ in range(K)]
+        for t in np.flatnonzero(near.any(axis=1)):
+            idx = np.concatenate([self.groups[g][1] for g in np.flatnonzero(near[t])])
+            m = (jw_obj[t] @ self.ibind)[:, :3, :]
+            p = np.zeros((len(idx), 3))
+            for k in range(J.shape[1]):
+                mk = m[J[idx, k]]
+                p += W[idx, k, None] * (np.einsum("vij,vj->vi", mk[..., :3], V[idx]) + mk[..., 3])
+            for k in range(K):
+                loc = p @ inv[t, k, :3, :3].T + inv[t, k, :3, 3]
+                lo, hi = self.sdf.bounds[k]
+                sel = np.all((loc > lo - 0.002) & (loc < hi + 0.002), axis=1)
+                if sel.any():
+                    locs[k].append(loc[sel])
+                    fids[k].append(np.full(int(sel.sum()), t))
+        for k in range(K):
+            if locs[k]:
+                q = np.concatenate(locs[k]).astype(np.float32)
+                d = self.sdf.scenes[k].compute_signed_distance(self.sdf._o3d.core.Tensor(q), nsamples=3).numpy()
+                np.maximum.at(out, np.concatenate(fids[k]), np.maximum(0.0, -d.astype(np.float64)))
+        return out
+
+
+def batched_sd(sdf, points, frames, part_tf, margin) -> np.ndarray:
+    """Signed distance of object-frame ``points`` (N, 3), point n posed as ``part_tf[frames[n]]``."""
+    out = np.full(len(points), float(margin))
+    for k, sc in enumerate(sdf.scenes):
+        inv = np.linalg.inv(part_tf[:, k])[frames]
+        local = np.einsum("nij,nj->ni", inv[:, :3, :3], points) + inv[:, :3, 3]
+        lo, hi = sdf.bounds[k]
+        sel = np.all((local > lo - margin) & (local < hi + margin), axis=1)
+        if sel.any():
+            d = sc.compute_signed_distance(sdf._o3d.core.Tensor(local[sel].astype(np.float32)), nsamples=3).numpy()
+            out[sel] = np.minimum(out[sel], d.astype(np.float64))
+    return out
+
+
+def compute(state, motion, sdf=None) -> dict:
+    """The figures for a finished state (poses on the output rig) and its world motion."""
+    rig, track = state.rig, state.track
+    times = track.times
+    poses = state.poses
+    jw_obj = geo.joint_world(rig, poses, state.ref)
+    jw = np.einsum("tij,tkjl->tkil", track.pose, jw_obj)
+    out = {}
+    errs = []
+    for c in track.contacts:
+        e = float(np.linalg.norm(jw[c.frame, JOINTS.index(f"{c.finger}_tip"), :3, 3] - c.target_world))
+        errs.append({"time": c.time, "finger": c.finger, "target": c.label, "error_mm": round(e * 1000, 4)})
+    out["contacts"] = errs
+    out["contact_error_mm"] = max((e["error_mm"] for e in errs), default=0.0)
+    sdf = sdf if sdf is not None else state.options.get("_sdf")
+    if sdf is not None and len(rig.vertices):
+        pen = Penetration(rig, sdf).per_frame(jw_obj, track.part_tf)
+        out["penetration_max_mm"] = round(float(pen.max()) * 1000, 4)
+        out["penetration_mean_mm"] = round(float(pen.mean()) * 1000, 4)
+    # slip while the object moves
+    mv = motion_states(times, track.pose)
+    tips_obj = jw_obj[:, geo.TIP_INDEX][..., :3, 3]
+    slip = 0.0
+    a = None
+    for i in range(len(times) + 1):
+        moving = i < len(times) and mv[i] > 0
+        if moving and a is None:
+            a = i
+        elif not moving and a is not None:
+            start = max(a - 1, 0)
+            touch = np.ones(5, bool)
+            if sdf is not None:
+                # the grasp: fingertips touching the object in every frame of the motion
+                for f in range(start, i):
+                    touch &= sdf.sd(tips_obj[f], track.part_tf[f], margin=TOUCH * 2) < TOUCH
+                    if not touch.any():
+                        break
+            if touch.any():
+                d = np.linalg.norm(tips_obj[start:i, touch] - tips_obj[start, touch], axis=-1)
+                slip = max(slip, float(d.max()))
+            a = None
+    out["slip_mm"] = round(slip * 1000, 4)
+    rot = so3.normalize(motion.rotations)
+    fingers = [k for k, j in enumerate(JOINTS) if j not in ("wrist", "palm") and not j.endswith("_tip")]
+    step = np.degrees(so3.angle_between(rot[1:, fingers], rot[:-1, fingers])) if len(rot) > 1 else np.zeros((0, 1))
+    out["max_rotation_step_deg"] = round(float(step.max()) if step.size else 0.0, 4)
+    wq = so3.from_matrix(geo.wrist_matrix(poses, state.ref))
+    ws = np.degrees(so3.angle_between(wq[1:], wq[:-1])) if len(wq) > 1 else np.zeros(0)
+    out["max_wrist_step_deg"] = round(float(ws.max()) if ws.size else 0.0, 4)
+    kf = sorted({track.frame_at(k.time) for k in state.keys})
+    ks = [float(step[max(f - 1, 0):f + 1].max()) for f in kf if step.size and f < len(times)]
+    out["key_step_deg"] = round(max(ks, default=0.0), 4)
+    fps = 30.0
+    if len(times) > 4:
+        grid = np.arange(times[0], times[-1] + 1e-9, 1.0 / fps)
+        tips = np.stack([np.stack([np.interp(grid, times, jw[:, j, :3, 3][:, d]) for d in range(3)], -1)
+                         for j in geo.TIP_INDEX], 1)
+        speed = np.linalg.norm(np.diff(tips, axis=0), axis=-1).mean(axis=1) * fps
+        out["sparc"] = round(sparc(speed, fps), 4)
+    else:
+        out["sparc"] = 0.0
+    out["frames"] = int(len(times))
+    out["duration_s"] = round(float(times[-1] - times[0]), 6)
+    return out

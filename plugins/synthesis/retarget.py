@@ -1,0 +1,250 @@
+"""retarget pass (paper IV-A, issue 5 item 3): from the demonstrator's anatomy to the output rig.
+
+For every hand pose the synthesis holds (key frames, observed transition replays):
+
+1. keep each fingertip where it is and lengthen/shorten the phalanges to the rig's lengths from
+   the farthest to the nearest the palm, keeping every segment's direction (so the joint angles);
+2. set the palm proportions: the rig's palm (its finger attachment points and wrist, rigid in the
+   rig's wrist frame) is placed by the rigid motion that minimises the gaps to the adapted
+   fingers' roots (weighted Kabsch);
+3. map into the rig's degrees of freedom and limits: per finger, Gauss-Newton on the rig's 4
+   angles (batched over poses) towards the adapted joint positions, the tip weighted most;
+4. contact key frames are then solved again on the rig itself (tip on the target within 1 mm,
+   no skin vertex inside the object), and every other key pose is pushed out of the object if the
+   rig's skin enters it; a segment's replay gets the corrections of its end keys blended linearly.
+
+``hand="left"`` (or a left rig): the poses are retargeted to the right version of the rig and
+mirrored in the object's frame across the vertical plane (x = 0 or z = 0 of the object) that maps
+the object's contact region best onto itself, then contacts are re-solved on the left hand.
+
+Options (defaults): ``hand`` None (the rig's side), ``gn_iterations`` 12, ``depenetrate`` True,
+``tip_tolerance`` 0.001, ``clearance`` 0.0002, ``allow_unreachable`` False.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from hoconv.hand import FINGERS, JOINT_INDEX, finger_chain
+
+from . import geometry as geo
+from .keyposes import check_reach, solve_contact
+from .state import SynthState, replace
+
+DEFAULTS = {"hand": None, "gn_iterations": 20, "depenetrate": True, "tip_tolerance": 0.001,
+            "clearance": 0.0002, "allow_unreachable": False, "max_depenetrate": 24}
+ROOT = {f: finger_chain(f)[0 if f == "thumb" else 1] for f in FINGERS}
+MIRROR_X = np.diag([-1.0, 1.0, 1.0])
+
+
+def _dof_slots(rig) -> np.ndarray:
+    """(5, 4) DOF indices of each finger in the rig's order."""
+    out = np.zeros((5, 4), np.int64)
+    fill = {f: [] for f in FINGERS}
+    for k, d in enumerate(rig.dofs):
+        fill[d.joint.split("_")[0]].append(k)
+    for i, f in enumerate(FINGERS):
+        out[i] = fill[f]
+    return out
+
+
+def _seg_len(rig) -> np.ndarray:
+    return np.linalg.norm(np.asarray(rig.rest_translations), axis=1)
+
+
+def _kabsch(src, dst, w) -> np.ndarray:
+    """(N, 4, 4) rigid transforms mapping src (N, P, 3) onto dst (N, P, 3) with weights (P,)."""
+    w = np.asarray(w, dtype=np.float64)[None, :, None]
+    cs = (src * w).sum(1) / w.sum(1)
+    cd = (dst * w).sum(1) / w.sum(1)
+    H = np.einsum("npi,npj->nij", (src - cs[:, None]) * w, dst - cd[:, None])
+    U, _, Vt = np.linalg.svd(H)
+    d = np.sign(np.linalg.det(np.swapaxes(Vt, 1, 2) @ np.swapaxes(U, 1, 2)))
+    D = np.zeros_like(H)
+    D[:, 0, 0] = 1
+    D[:, 1, 1] = 1
+    D[:, 2, 2] = d
+    R = np.swapaxes(Vt, 1, 2) @ D @ np.swapaxes(U, 1, 2)
+    m = np.zeros((len(src), 4, 4))
+    m[:, :3, :3] = R
+    m[:, :3, 3] = cd - np.einsum("nij,nj->ni", R, cs)
+    m[:, 3, 3] = 1
+    return m
+
+
+def retarget_poses(poses, src, dst, ref, iterations: int = 12) -> np.ndarray:
+    """(N, 26) poses of ``dst`` reproducing ``src`` poses (N, 26) (steps 1-3 of the module doc)."""
+    poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
+    N = len(poses)
+    if N == 0:
+        return poses.copy()
+    jw = geo.joint_world(src, poses, ref)
+    P = jw[:, :, :3, 3]
+    Ld = _seg_len(dst)
+    Q = P.copy()
+    chains = {f: [JOINT_INDEX[j] for j in finger_chain(f)] for f in FINGERS}
+    for f, ch in chains.items():
+        r = ch.index(JOINT_INDEX[ROOT[f]])
+        for k in range(len(ch) - 2, r - 1, -1):
+            a, b = ch[k], ch[k + 1]
+            d = P[:, a] - P[:, b]
+            n = np.linalg.norm(d, axis=1, keepdims=True)
+            Q[:, a] = Q[:, b] + d / np.maximum(n, 1e-12) * Ld[b]
+    # palm: rig attachment points (roots) + wrist, rigid in the rig's wrist frame
+    W = JOINT_INDEX["wrist"]
+    roots = [JOINT_INDEX[ROOT[f]] for f in FINGERS]
+    rest = dst.rest_world()
+    rest_w = np.linalg.inv(rest[W])
+    src_pts = np.stack([(rest_w @ rest[j])[:3, 3] for j in [W] + roots])  # in the rig's wrist frame
+    dst_pts = np.concatenate([P[:, [W]], Q[:, roots]], axis=1)
+    wrist = _kabsch(np.broadcast_to(src_pts, (N,) + src_pts.shape), dst_pts, [2.0, 1, 1, 1, 1, 1])
+    # map into the rig's DOFs: initial angles with the DOF axis signs, then Gauss-Newton per finger
+    sign = np.array([np.sign(np.dot(a.axis, b.axis)) or 1.0 for a, b in zip(src.dofs, dst.dofs)])
+    ang = dst.clamp(poses[:, 6:] * sign)
+    ang0 = ang.copy()
+    mu = 2e-4  # a weak pull towards the demonstrator's angles: a unique answer that varies smoothly
+    slots = _dof_slots(dst)
+    lo = np.array([d.lower for d in dst.dofs])
+    hi = np.array([d.upper for d in dst.dofs])
+    targets, weights = [], []
+    for f in FINGERS:
+        ch = chains[f]
+        r = ch.index(JOINT_INDEX[ROOT[f]])
+        js = ch[r + 1:]
+        targets.append(js)
+        weights.append([0.3] * (len(js) - 1) + [10.0])
+    tj = np.concatenate(targets)
+    tw = np.concatenate(weights)
+    fin = np.concatenate([[i] * len(t) for i, t in enumerate(targets)])
+    goal = Q[:, tj]
+
+    def fk(a):
+        return geo.joint_world(dst, np.concatenate([np.zeros((len(a), 6)), a], 1), np.eye(3))
+
+    wrist_inv = np.linalg.inv(wrist)
+    goal_w = np.einsum("nij,nkj->nki", wrist_inv[:, :3, :3], goal) + wrist_inv[:, None, :3, 3]
+    eps = 1e-5
+    for _ in range(iterations):
+        X = np.concatenate([ang[None], np.repeat(ang[None], 4, 0)])
+        for s in range(4):
+            X[1 + s][:, slots[:, s]] += eps
+        pos = fk(X.reshape(-1, 20)).reshape(5, N, 26, 4, 4)[..., :3, 3][:, :, tj]  # (5, N, K, 3)
+        r0 = (pos[0] - goal_w) * tw[None, :, None]
+        Jc = (pos[1:] - pos[0][None]) / eps * tw[None, None, :, None]  # (4, N, K, 3)
+        for i in range(5):
+            sel = fin == i
+            J = np.transpose(Jc[:, :, sel], (1, 2, 3, 0)).reshape(N, -1, 4)
+            rr = r0[:, sel].reshape(N, -1)
+            H = np.einsum("nki,nkj->nij", J, J) + (mu + 1e-6) * np.eye(4)
+            H = H + 0.1 * H * np.eye(4)  # Levenberg-Marquardt damping
+            g = np.einsum("nki,nk->ni", J, rr) + mu * (ang[:, slots[i]] - ang0[:, slots[i]])
+            ang[:, slots[i]] -= np.linalg.solve(H, g[..., None])[..., 0]
+        ang = np.clip(ang, lo, hi)
+    return geo.make_pose(wrist, ang, ref)
+
+
+def mirror_plane(state: SynthState, poses) -> np.ndarray:
+    """Reflection (3, 3) of the object's frame (x or z) that best maps the hand's fingertips
+    onto the object's surface."""
+    sdf = state.options.get("_sdf")
+    jw = geo.joint_world(state.hand, poses, state.ref)
+    tips = jw[:, geo.TIP_INDEX][..., :3, 3].reshape(-1, 3)
+    best, bd = MIRROR_X, np.inf
+    for m in (MIRROR_X, np.diag([1.0, 1.0, -1.0])):
+        if sdf is None:
+            return MIRROR_X
+        d = float(np.mean(np.abs(sdf.sd(tips @ m.T, state.track.part_tf[0]))))
+        if d < bd - 1e-4:
+            best, bd = m, d
+    return best
+
+
+def mirror_poses(poses, ref, plane) -> np.ndarray:
+    """Right-hand poses mirrored into left-hand poses across ``plane`` of the object's frame."""
+    w = geo.wrist_matrix(poses, ref)
+    M = np.eye(4)
+    M[:3, :3] = plane
+    R = np.eye(4)
+    R[:3, :3] = MIRROR_X
+    w2 = M @ w @ R
+    return geo.make_pose(w2, np.asarray(poses)[..., 6:], ref)
+
+
+def retarget(**options):
+    opts = {**DEFAULTS, **{k: v for k, v in options.items() if k in DEFAULTS and v is not None}}
+
+    def retarget_pass(state: SynthState) -> SynthState:
+        if state.space == "rig":
+            return state
+        from hoconv_plugins.rigs.mirror import mirror_rig
+
+        out_rig = state.rig
+        work = mirror_rig(out_rig) if out_rig.side == "left" else out_rig
+        src = state.hand
+        # every pose, batched
+        blocks = [np.stack([k.pose for k in state.keys])] if state.keys else []
+        blocks += [g.poses for g in state.segments] + [np.stack([g.theta1 for g in state.segments])] \
+            if state.segments else []
+        allp = np.concatenate(blocks) if blocks else np.zeros((0, 26))
+        res = retarget_poses(allp, src, work, state.ref, opts["gn_iterations"])
+        if out_rig.side == "left":
+            plane = mirror_plane(state, allp)
+            res = mirror_poses(res, state.ref, plane)
+        n = 0
+        keys = []
+        for k in state.keys:
+            keys.append(replace(k, pose=res[n]))
+            n += 1
+        segs = []
+        for g in state.segments:
+            segs.append(replace(g, poses=res[n:n + len(g.poses)]))
+            n += len(g.poses)
+        segs = [replace(g, theta1=res[n + i]) for i, g in enumerate(segs)]
+        new = replace(state, keys=tuple(keys), segments=tuple(segs), hand=out_rig, space="rig")
+        return _refine(new, opts)
+
+    retarget_pass.__name__ = "retarget"
+    return retarget_pass
+
+
+def _refine(state: SynthState, opts) -> SynthState:
+    """Contacts solved again on the rig; other key poses pushed out of the object."""
+    sdf = state.options.get("_sdf")
+    rig = state.hand
+    surface = geo.HandSurface(rig)
+    track = state.track
+    warnings = list(state.warnings)
+    keys = list(state.keys)
+    corrections = {}
+    n_dep = 0
+    for i, k in enumerate(keys):
+        f = track.frame_at(k.time)
+        x = k.pose
+        if opts["depenetrate"] and sdf is not None:
+            x, _push = geo.palm_push(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"])
+        if k.kind == "contact":
+            c = next(c for c in track.contacts if abs(c.time - k.time) < 1e-9 and c.finger == k.info["finger"])
+            x, info = solve_contact(state, rig, c, [x], opts, surface, sdf)
+            x = geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], keep=(c.finger,))
+            info["wrist_move"] = 0.0  # checked by the keyposes pass
+            check_reach(c, info, opts, warnings, state.options.get("_path"))
+            keys[i] = replace(k, pose=x, info={**k.info, "tip_error": info["tip_error"],
+                                                "penetration": info["penetration"]})
+        elif opts["depenetrate"] and sdf is not None and n_dep < opts["max_depenetrate"]:
+            n_dep += 1
+            keys[i] = replace(k, pose=geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"]))
+        else:
+            keys[i] = replace(k, pose=x)
+        corrections[(k.kind, round(k.time, 9))] = keys[i].pose - k.pose
+    segs = []
+    for g in state.segments:
+        d0 = corrections.get(("transition_start", round(g.start, 9)), np.zeros(26))
+        d1 = corrections.get(("transition_end", round(g.end, 9)), np.zeros(26))
+        u = (g.times - g.start) / max(g.end - g.start, 1e-9)
+        end_key = next((kk for kk in keys if kk.kind == "transition_end" and abs(kk.time - g.end) < 1e-9), None)
+        segs.append(replace(g, poses=g.poses + (1 - u)[:, None] * d0 + u[:, None] * d1,
+                            theta1=end_key.pose if end_key is not None else g.theta1 + d1))
+    return replace(state, keys=tuple(keys), segments=tuple(segs), warnings=tuple(warnings))
+
+
+retarget.name = "retarget"
+retarget.defaults = DEFAULTS

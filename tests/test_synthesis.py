@@ -1,0 +1,191 @@
+"""Synthesis passes on tiny arrays (issue 5): equations (2) and (3), the object track, retargeting,
+key poses, pass registration."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hoconv import plugin
+from hoconv.hand import JOINT_INDEX
+from hoconv_plugins.synthesis import geometry as geo
+from hoconv_plugins.synthesis.blend import blend, eq3
+from hoconv_plugins.synthesis.interpolate import eq2, interpolate
+from hoconv_plugins.synthesis.state import Key, Segment, SynthState
+from hoconv_plugins.synthesis.track import articulation_value, find_transitions, motion_states
+
+from synthesis_fixtures import PACKAGE, tiny_phone  # noqa: F401
+
+
+# --- equation (2) ----------------------------------------------------------------------------------
+def test_eq2_exact_values():
+    out = eq2([0.0, 1.0], [4.0, 3.0], [0.0, 0.25, 0.5, 1.0])
+    np.testing.assert_allclose(out, [[0, 1], [2, 2], [4 * np.sqrt(0.5), 1 + 2 * np.sqrt(0.5)], [4, 3]])
+    # slows down towards the target: equal time steps give shrinking increments
+    steps = np.diff(eq2([0.0], [1.0], np.linspace(0, 1, 11))[:, 0])
+    assert np.all(np.diff(steps) < 0)
+
+
+def _state(times, keys=(), segments=(), poses=None):
+    class Track:
+        pass
+    tr = Track()
+    tr.times = np.asarray(times, float)
+    return SynthState(track=tr, package=None, rig=None, demonstrator=None, hand=None, ref=np.eye(3), options={},
+                      keys=tuple(keys), segments=tuple(segments), poses=poses)
+
+
+def test_interpolate_pass_eq2_between_contacts_and_freeze_in_pauses():
+    p0, p1, p2 = np.zeros(26), np.full(26, 1.0), np.full(26, 3.0)
+    keys = [Key(0.0, "contact", p0), Key(1.0, "contact", p1), Key(2.0, "transition_end", p1),
+            Key(3.0, "transition_start", p2)]
+    st = interpolate()(_state([0.0, 0.25, 1.0, 1.5, 2.5, 3.0, 4.0], keys))
+    np.testing.assert_allclose(st.poses[:, 0], [0.0, 0.5, 1.0, 1.0 + 0.0, 1.0, 3.0, 3.0])
+    # 1.5 lies between a contact (1.0) and a transition end (2.0) with equal poses: eq. 2 = freeze
+    # 2.5 lies in a pause between a transition end and the next start: freeze at the end's pose
+
+
+# --- equation (3) ----------------------------------------------------------------------------------
+def test_eq3_closed_form_matches_a_direct_linear_solve():
+    rng = np.random.default_rng(3)
+    n, D, alpha = 7, 3, 10.0
+    d_tilde = rng.normal(size=(n, D))
+    th0, th1 = rng.normal(size=D), rng.normal(size=D)
+    closed = eq3(th0, d_tilde, th1, alpha)
+    for k in range(D):  # argmin |x - d|^2 + alpha |th0 + 1.x - th1|^2 as one least-squares system
+        A = np.vstack([np.eye(n), np.sqrt(alpha) * np.ones((1, n))])
+        b = np.r_[d_tilde[:, k], np.sqrt(alpha) * (th1[k] - th0[k])]
+        direct = np.linalg.lstsq(A, b, rcond=None)[0]
+        np.testing.assert_allclose(closed[:, k], direct, atol=1e-12)
+    # alpha = 0: the replay itself; alpha -> inf: lands exactly on theta1
+    np.testing.assert_allclose(eq3(th0, d_tilde, th1, 0.0), d_tilde)
+    np.testing.assert_allclose(th0 + eq3(th0, d_tilde, th1, 1e12).sum(0), th1, atol=1e-9)
+
+
+def test_blend_pass_replays_the_transition_and_blends_to_the_next():
+    times = np.linspace(0.0, 1.0, 11)
+    replay = np.zeros((11, 26))
+    replay[:, 6] = np.sin(times)
+    theta1 = np.zeros(26)
+    theta1[6] = 2.0
+    seg = Segment(0.0, 1.0, times, replay, theta1)
+    st = blend(alpha=10.0)(_state(times, segments=[seg], poses=np.zeros((11, 26))))
+    inc = np.diff(st.poses[:, 6])
+    expect = eq3(replay[0, 6:7], np.diff(replay[:, 6:7], axis=0), theta1[6:7], 10.0)[:, 0]
+    np.testing.assert_allclose(inc, expect, atol=1e-12)
+    gap = replay[-1, 6] - theta1[6]
+    assert abs(st.poses[-1, 6] - theta1[6]) == pytest.approx(abs(gap) / (1 + 10 * 10))
+
+
+# --- object track ------------------------------------------------------------------------------------
+def test_articulation_values_revolute_and_prismatic():
+    from hoconv import so3
+    ang = np.array([0.0, 0.5, -1.0, 2.5])
+    m = so3.compose(np.zeros((4, 3)), so3.from_axis_angle([-1.0, 0, 0], ang))
+    np.testing.assert_allclose(articulation_value(m, "revolute", [-1, 0, 0]), ang, atol=1e-12)
+    np.testing.assert_allclose(articulation_value(m, "revolute", [1, 0, 0]), -ang, atol=1e-12)
+    t = np.zeros((3, 4, 4))
+    t[:] = np.eye(4)
+    t[:, 2, 3] = [0.0, 0.01, 0.018]
+    np.testing.assert_allclose(articulation_value(t, "prismatic", [0, 0, 1]), [0, 0.01, 0.018])
+
+
+def test_motion_states_and_transition_midpoints():
+    times = np.arange(0, 60) / 30.0
+    pose = np.repeat(np.eye(4)[None], 60, 0)
+    pose[20:40, 1, 3] = np.linspace(0, 0.2, 20)  # lifted, then held in the air
+    pose[40:, 1, 3] = 0.2
+    mv = motion_states(times, pose)
+    assert mv[:20].sum() == 0 and mv[21:].all()  # held in the air stays "moving"
+    tr = find_transitions(times, mv, ("still", "moving"))
+    assert [(t.src, t.dst) for t in tr] == [("still", "moving")]
+    assert tr[0].midpoint == pytest.approx((times[20] + times[21]) / 2)
+    # articulation transition: midpoint where the value crosses halfway between the ranges
+    states = [{"name": "a", "ranges": {"x": [0, 0.1]}}, {"name": "b", "ranges": {"x": [0.9, 1.0]}}]
+    values = {"x": np.clip((times - 0.5), 0, 1)}
+    from hoconv_plugins.synthesis.track import articulation_states
+    st = articulation_states(values, states)
+    (t,) = find_transitions(times, st, ("a", "b"), values, states)
+    assert t.midpoint == pytest.approx(1.0, abs=1e-9)
+
+
+def test_track_of_the_tiny_phone(tmp_path):
+    from hoconv import package, read
+    from hoconv_plugins.synthesis.track import object_track
+    src = tiny_phone(tmp_path / "p.glb", interpolation="CUBICSPLINE")
+    pkg = package.load(PACKAGE)
+    tr = object_track(read(src), pkg)
+    assert tr.node == "phone" and tr.object_id == "phone"
+    assert tr.articulations["hinge"][0] == pytest.approx(0.0, abs=1e-6)
+    assert tr.articulations["hinge"][-1] == pytest.approx(2.72, abs=1e-5)
+    assert [(t.src, t.dst) for t in tr.transitions] == [("closed", "open")]
+    assert 0.3 < tr.transitions[0].midpoint < 1.1
+    assert len(tr.contacts) == 1 and tr.contacts[0].finger == "thumb"
+    assert tr.times[tr.contacts[0].frame] == pytest.approx(tr.contacts[0].time)
+
+
+# --- retarget, key poses ---------------------------------------------------------------------------
+def test_retarget_keeps_fingertips_and_is_identity_on_the_same_anatomy():
+    from hoconv import load_rig, package
+    from hoconv_plugins.synthesis.retarget import retarget_poses
+    pkg = package.load(PACKAGE)
+    demo = geo.demonstrator_rig(pkg)
+    ang = pkg.arrays["prior/open/angles"][:5]
+    poses = geo.make_pose(pkg.arrays["prior/open/wrist"][:5], ang, np.eye(3))
+    same = retarget_poses(poses, demo, demo, np.eye(3))
+    np.testing.assert_allclose(geo.joint_world(demo, same, np.eye(3))[..., :3, 3],
+                               geo.joint_world(demo, poses, np.eye(3))[..., :3, 3], atol=2e-4)
+    rig = load_rig("adult_right")
+    out = retarget_poses(poses, demo, rig, np.eye(3))
+    tips_d = geo.joint_world(demo, poses, np.eye(3))[:, geo.TIP_INDEX][..., :3, 3]
+    tips_r = geo.joint_world(rig, out, np.eye(3))[:, geo.TIP_INDEX][..., :3, 3]
+    gap = np.linalg.norm(tips_d - tips_r, axis=-1)
+    assert np.median(gap[:, 1:]) < 0.004  # the four fingers keep their tips (within the rig's limits)
+
+
+def test_contact_key_pose_reaches_the_target_without_entering_a_box():
+    from hoconv import load_rig
+    import trimesh
+    rig = load_rig("adult_right")
+    box = trimesh.creation.box(extents=(0.2, 0.02, 0.2))
+    box.apply_translation((0, -0.06, -0.1))
+    sdf = geo.ObjectSDF([("box", np.asarray(box.vertices), np.asarray(box.faces))])
+    x0 = np.zeros(26)
+    target = np.array([0.0, -0.05, -0.16])
+    tip = JOINT_INDEX["index_tip"]
+    x, info = geo.solve_pose(rig, x0, np.eye(3), tips={tip: target}, sdf=sdf, part_tf=np.eye(4)[None],
+                             surface=geo.HandSurface(rig), exclude_from_pen=(tip,), iters=30)
+    assert info["tip_error"] < 0.001
+    assert info["penetration"] < 0.002
+
+
+# --- passes are plugins -------------------------------------------------------------------------------
+def test_default_pass_order_and_a_registered_third_party_pass_runs_in_order():
+    from hoconv import hookimpl
+    from hoconv_plugins.synthesis.pipeline import pass_order, registered_passes
+
+    assert pass_order() == ["keyposes", "retarget", "interpolate", "blend"]
+    calls = []
+
+    def tweak(**options):
+        def tweak_pass(state):
+            calls.append(("tweak", state.space))
+            return state
+        return tweak_pass
+    tweak.name = "tweak"
+    tweak.after = "retarget"
+
+    class ThirdParty:
+        @hookimpl
+        def hoconv_register_passes(self):
+            return [tweak]
+
+    pm = plugin.make_plugin_manager()
+    pm.register(ThirdParty(), name="thirdparty")
+    with plugin.use(pm):
+        assert pass_order() == ["keyposes", "retarget", "tweak", "interpolate", "blend"]
+        assert pass_order("keyposes,tweak,retarget") == ["keyposes", "tweak", "retarget"]
+        assert "tweak" in registered_passes()
+    with plugin.use(pm):
+        with pytest.raises(Exception, match="unknown pass"):
+            pass_order("keyposes,nope")
+    assert calls == []  # not run by pass_order alone; see test_synthesis_convert for a run

@@ -2,7 +2,8 @@
 #
 #   make setup    system library (libusb for open3d), pip install -e '.[test]', npm ci --prefix tests/js
 #   make test     setup, then the test suite (python -m pytest)
-#   make demo     setup, then the main job: a range-of-motion clip + contact sheet per hand rig in out/
+#   make demo     setup, then the main job (hoconv demo: every example converted, previews, figures)
+#                 and a range-of-motion clip + contact sheet per hand rig, all in out/
 #   make golden   regenerate tests/golden/ (review the diff before committing)
 #   make bench    the copy benchmark against gltf-transform (benchmarks/results/)
 #
@@ -63,6 +64,7 @@ test: setup
 
 demo: setup
 	@mkdir -p $(OUT)
+	$(HOCONV) demo -o $(OUT)
 	@rigs="$(DEMO_RIGS)"; \
 	if [ -z "$$rigs" ]; then \
 	  rigs=$$($(HOCONV) rigs --json | $(PYTHON) -c 'import json, sys; print(" ".join(r["name"] for r in json.load(sys.stdin)))'); \

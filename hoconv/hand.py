@@ -205,6 +205,31 @@ class HandRig:
         }
 
 
+def vertex_normals(vertices, faces) -> np.ndarray:
+    """(V, 3) unit area-weighted vertex normals of a triangle mesh."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces, dtype=np.int64)
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, f[:, k], fn)
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return np.where(length > 0, n / np.maximum(length, 1e-30), np.array([0.0, 1.0, 0.0]))
+
+
+def weights_f32(w) -> np.ndarray:
+    """(V, 4) skin weights as float32 rows whose float32 sum is exactly 1 (the largest weight
+    absorbs the rounding), as glTF validators and USD skinning expect."""
+    w = np.asarray(w, dtype=np.float64)
+    w = w / w.sum(axis=1, keepdims=True)
+    w32 = w.astype(np.float32)
+    big = np.argmax(w32, axis=1)
+    rows = np.arange(len(w32))
+    w32[rows, big] = 0.0
+    w32[rows, big] = np.float32(1.0) - w32.sum(axis=1, dtype=np.float32)
+    return w32
+
+
 def forward_kinematics(wrist, local_rotations, rest_translations) -> np.ndarray:
     """(T, 26, 4, 4) world transforms. ``wrist`` (T, 4, 4) or (4, 4) is the wrist joint's world
     transform; the wrist's entry in ``local_rotations`` is not used."""

@@ -5,7 +5,7 @@ import numpy as np
 
 from hoconv import so3
 from hoconv.errors import InputError
-from hoconv.hand import JOINT_INDEX, JOINTS, PARENTS
+from hoconv.hand import JOINT_INDEX, JOINTS, PARENTS, vertex_normals, weights_f32
 
 from .document import GltfDocument
 
@@ -14,16 +14,6 @@ ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 SKIN_TONE = [0.80, 0.57, 0.45, 1.0]
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """(V, 3) unit area-weighted vertex normals."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(length > 0, n / np.maximum(length, 1e-30), np.array([0.0, 1.0, 0.0]))
 
 
 def _unit_f32(v: np.ndarray) -> np.ndarray:
@@ -31,16 +21,6 @@ def _unit_f32(v: np.ndarray) -> np.ndarray:
     return (v32 / np.linalg.norm(v32.astype(np.float64), axis=-1, keepdims=True)).astype(np.float32)
 
 
-def _weights_f32(w: np.ndarray) -> np.ndarray:
-    """Weights as float32 rows whose float32 sum is 1 (the largest absorbs the rounding)."""
-    w = np.asarray(w, dtype=np.float64)
-    w = w / w.sum(axis=1, keepdims=True)
-    w32 = w.astype(np.float32)
-    big = np.argmax(w32, axis=1)
-    rows = np.arange(len(w32))
-    w32[rows, big] = 0.0
-    w32[rows, big] = np.float32(1.0) - w32.sum(axis=1, dtype=np.float32)
-    return w32
 
 
 def add_hand(doc: GltfDocument, rig, motion, *, animation: str | None = None,
@@ -91,7 +71,7 @@ def add_hand(doc: GltfDocument, rig, motion, *, animation: str | None = None,
     pos = doc.add_accessor(verts.astype(np.float32), FLOAT, "VEC3", target=ARRAY_BUFFER, minmax=True)
     nrm = doc.add_accessor(_unit_f32(vertex_normals(verts, faces)), FLOAT, "VEC3", target=ARRAY_BUFFER)
     jnt = doc.add_accessor(np.asarray(rig.skin_joints).astype(np.uint8), UBYTE, "VEC4", target=ARRAY_BUFFER)
-    wgt = doc.add_accessor(_weights_f32(rig.skin_weights), FLOAT, "VEC4", target=ARRAY_BUFFER)
+    wgt = doc.add_accessor(weights_f32(rig.skin_weights), FLOAT, "VEC4", target=ARRAY_BUFFER)
     itype = USHORT if len(verts) < 65535 else UINT
     idx = doc.add_accessor(faces.reshape(-1, 1), itype, "SCALAR", target=ELEMENT_ARRAY_BUFFER)
     j.setdefault("materials", []).append({

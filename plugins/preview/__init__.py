@@ -13,12 +13,8 @@ from hoconv.errors import UsageError
 MAX_SHEET_PIXELS = 64_000_000
 
 
-@hookimpl
-def hoconv_render_preview(asset, out_path, options):
-    from hoconv_plugins.gltf.asset import GltfAsset
-
-    if not isinstance(asset, GltfAsset):
-        return None
+def sheet_options(options: dict) -> tuple[int, int, int]:
+    """(frames, width, height) of a preview request, checked (UsageError on bad values)."""
     frames = int(options.get("frames", 8))
     w, h = (int(x) for x in options.get("size", (320, 240)))
     if frames < 1:
@@ -28,6 +24,16 @@ def hoconv_render_preview(asset, out_path, options):
     if frames * w * h > MAX_SHEET_PIXELS:
         raise UsageError(f"{frames} frames of {w}x{h} is too large a sheet "
                          f"(at most {MAX_SHEET_PIXELS // 1_000_000} M pixels)")
+    return frames, w, h
+
+
+@hookimpl
+def hoconv_render_preview(asset, out_path, options):
+    from hoconv_plugins.gltf.asset import GltfAsset
+
+    if not isinstance(asset, GltfAsset):
+        return None
+    frames, w, h = sheet_options(options)
     from .gltf_scene import preview_sheet
 
     sheet = preview_sheet(asset, frames, (w, h))

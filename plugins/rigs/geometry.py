@@ -181,15 +181,6 @@ def face_normals(vertices, faces) -> np.ndarray:
     return unit(np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]]))
 
 
-def vertex_normals(vertices, faces) -> np.ndarray:
-    """(V, 3) unit area-weighted vertex normals."""
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    return unit(n)
 
 
 def surface_normal_at(vertices, faces, face: int, point) -> np.ndarray:
@@ -236,5 +227,5 @@ def mesh_report(vertices, faces) -> dict:
 
 
 __all__ = ["LIMITS_DEG", "WEIGHTED_JOINTS", "frame", "thumb_dorsal", "radial_dir", "dof_axes",
-           "default_dofs", "local_from_world", "raycast", "face_normals", "vertex_normals",
+           "default_dofs", "local_from_world", "raycast", "face_normals",
            "surface_normal_at", "point_triangle_distance", "mesh_report", "unit", "FINGERS"]

@@ -80,18 +80,9 @@ def hoconv_render_preview(asset, out_path, options):
 
     if not isinstance(asset, UsdAsset):
         return None
-    from hoconv.errors import UsageError
-    from hoconv_plugins.preview import MAX_SHEET_PIXELS
+    from hoconv_plugins.preview import sheet_options
 
-    frames = int(options.get("frames", 8))
-    w, h = (int(x) for x in options.get("size", (320, 240)))
-    if frames < 1:
-        raise UsageError("--frames must be at least 1")
-    if w < 16 or h < 16:
-        raise UsageError(f"--size {w}x{h} is too small (at least 16x16)")
-    if frames * w * h > MAX_SHEET_PIXELS:
-        raise UsageError(f"{frames} frames of {w}x{h} is too large a sheet "
-                         f"(at most {MAX_SHEET_PIXELS // 1_000_000} M pixels)")
+    frames, w, h = sheet_options(options)
     from .preview import preview_sheet
 
     preview_sheet(asset, frames, (w, h)).save(out_path, format="PNG")

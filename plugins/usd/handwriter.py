@@ -20,33 +20,15 @@ from pxr import Gf, Sdf, Usd, UsdGeom, UsdShade, UsdSkel, Vt
 
 from hoconv import so3
 from hoconv.errors import InputError
-from hoconv.hand import JOINTS, PARENTS, TOPO_ORDER
+from hoconv.hand import JOINTS, PARENTS, TOPO_ORDER, vertex_normals, weights_f32
 
 from .asset import from_vt, gf_to_np, np_to_gf, stage_to_hoconv, to_vt
 
 SKIN_TONE = (0.80, 0.57, 0.45)
 
 
-def vertex_normals(vertices: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    v = np.asarray(vertices, dtype=np.float64)
-    f = np.asarray(faces, dtype=np.int64)
-    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
-    n = np.zeros_like(v)
-    for k in range(3):
-        np.add.at(n, f[:, k], fn)
-    length = np.linalg.norm(n, axis=1, keepdims=True)
-    return np.where(length > 0, n / np.maximum(length, 1e-30), np.array([0.0, 1.0, 0.0]))
 
 
-def _weights_f32(w: np.ndarray) -> np.ndarray:
-    w = np.asarray(w, dtype=np.float64)
-    w = w / w.sum(axis=1, keepdims=True)
-    w32 = w.astype(np.float32)
-    big = np.argmax(w32, axis=1)
-    rows = np.arange(len(w32))
-    w32[rows, big] = 0.0
-    w32[rows, big] = np.float32(1.0) - w32.sum(axis=1, dtype=np.float32)
-    return w32
 
 
 def joint_paths(side: str) -> list[str]:
@@ -186,7 +168,7 @@ def add_hand(stage: Usd.Stage, rig, motion, *, animation: str | None = None, ext
     binding = UsdSkel.BindingAPI.Apply(mesh.GetPrim())
     binding.CreateJointIndicesPrimvar(False, 4).Set(
         Vt.IntArray.FromNumpy(usd_index[np.asarray(rig.skin_joints, dtype=np.int64)].reshape(-1)))
-    binding.CreateJointWeightsPrimvar(False, 4).Set(Vt.FloatArray.FromNumpy(_weights_f32(rig.skin_weights).reshape(-1)))
+    binding.CreateJointWeightsPrimvar(False, 4).Set(Vt.FloatArray.FromNumpy(weights_f32(rig.skin_weights).reshape(-1)))
     binding.CreateGeomBindTransformAttr(Gf.Matrix4d(1.0))
     binding.CreateSkeletonRel().SetTargets([skel.GetPath()])
 

@@ -225,6 +225,9 @@ def small(camera_capture, tmp_path) -> Path:
     meta["frames"] = 12
     meta["timestamps"] = meta["timestamps"][:12]
     (d / "capture.json").write_text(json.dumps(meta))
+    labels = json.loads((d / "labels.json").read_text())
+    labels["frames"] = [f for f in labels["frames"] if f["frame"] < 12]
+    (d / "labels.json").write_text(json.dumps(labels))
     return d
 
 

@@ -16,7 +16,8 @@ Layout written (into a temporary sibling directory, renamed into place at the en
     groundtruth/frames.npz   per frame: times (T,), wrist (T,4,4), hand_angles (T,20),
                        hand_rotations (T,26,4) local xyzw, joints_world (T,26,3), object_pose (T,4,4),
                        articulations (T,A), state (T,) index into meta.states, hand_visible (T,)
-                       fraction of hand joints whose pixel sees the hand, contact (T,5) bool per finger
+                       fraction of hand joints seen (their pixel shows the hand within 2 cm of the
+                       joint's depth), contact (T,5) bool per finger
     groundtruth/meta.json    names: joints, dofs, articulations, states; contacts per frame
                        (finger, target, kind); phases per frame
 
@@ -76,6 +77,7 @@ class SceneBuilder:
         self.arm_faces = np.asarray(self.hand.extra_faces, np.uint32)
         nsk = int((self.hand.extra_albedo == np.asarray(SKIN_ALBEDO)).all(axis=1).sum())
         self.n_arm_faces = nsk
+        self._props: dict = {}
 
     def meshes(self, f) -> tuple[list[SceneMesh], np.ndarray]:
         jw = self.hand.pose(f.wrist, f.angles)
@@ -84,8 +86,14 @@ class SceneBuilder:
         world = self.demo.obj.part_world(f.object_pose, f.articulations)
         for p, v, fc in self.parts:
             m = world[p.name]
-            out.append(SceneMesh(p.name, v @ m[:3, :3].T + m[:3, 3], fc, p.albedo,
-                                 LABEL_PROP if p.role == "prop" else LABEL_OBJECT, dynamic=p.role != "prop"))
+            if p.role == "prop":  # a passive prop does not move: the same mesh object every frame,
+                hit = self._props.get(p.name)  # so the sensor's static-scene cache holds
+                if hit is None or not np.array_equal(hit[0], m):
+                    hit = self._props[p.name] = (m.copy(), SceneMesh(p.name, v @ m[:3, :3].T + m[:3, 3], fc,
+                                                                     p.albedo, LABEL_PROP, dynamic=False))
+                out.append(hit[1])
+                continue
+            out.append(SceneMesh(p.name, v @ m[:3, :3].T + m[:3, 3], fc, p.albedo, LABEL_OBJECT, dynamic=True))
         out.append(SceneMesh("hand", hv, self.hand.faces, SKIN_ALBEDO, LABEL_HAND))
         k = self.n_arm_faces
         out.append(SceneMesh("forearm", ev, self.arm_faces[:k], SKIN_ALBEDO, LABEL_HAND))
@@ -181,7 +189,10 @@ def _record_into(tmp: Path, d, params: SensorParams, n: int, seed: int, noise: s
             gt["object_pose"][i] = f.object_pose
             gt["articulations"][i] = [f.articulations.get(a, 0.0) for a in art_names]
             gt["state"][i] = list(d.obj.states).index(f.state)
-            gt["hand_visible"][i] = float(np.mean(fr.label[v, u] == LABEL_HAND))
+            # a joint is seen when its pixel shows the hand at (about) the joint's own depth: not
+            # hidden behind the object or behind another part of the hand, and not a hole
+            seen = (fr.label[v, u] == LABEL_HAND) & (np.abs(fr.depth_mm[v, u] / 1000.0 - uvz[:, 2]) < 0.02)
+            gt["hand_visible"][i] = float(np.mean(seen))
             for c in f.contacts:
                 gt["contact"][i, FINGERS.index(c[0])] = True
             contacts.append([list(c) for c in f.contacts])
@@ -221,12 +232,14 @@ def _repeat(f, i, fps):
 
 def _labels(gt, sensor: StructuredLightSensor, seed: int, n_key: int = 4) -> dict:
     T = len(gt["times"])
+    # frame 0, plus up to n_key frames where the hand is least visible (a labeller marks the
+    # frames the tracker is most likely to lose): occluded at all, at least 15 frames apart
     order = [0]
     vis = gt["hand_visible"]
     for i in np.argsort(vis, kind="stable"):
         if len(order) > n_key:
             break
-        if vis[i] < 0.6 and all(abs(int(i) - j) >= 15 for j in order):
+        if vis[i] < min(0.75, float(np.median(vis))) and all(abs(int(i) - j) >= 15 for j in order):
             order.append(int(i))
     rng = np.random.default_rng([seed, 2])
     inv = np.linalg.inv(sensor.pose)

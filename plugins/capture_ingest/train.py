@@ -113,10 +113,9 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
             a = time.perf_counter()
             if i in label_at:
                 x = hm.fit_joints(label_at[i]["joints_world"], xs[-1] if xs else None)
-                tracker.anchor = x[6:].copy()
+                if k == 0:  # the first labelled pose is the weak prior for unobserved fingers
+                    tracker.anchor = x[6:].copy()
                 obs = tracker.observe(mask, dep, x)
-                if k:
-                    x = tracker.refine(x, x, obs) if False else x
             else:
                 xp = predict(xs[-2:]) if len(xs) >= 2 else xs[-1]
                 x, obs = tracker.step(xp, xs[-1], mask, dep)

@@ -433,19 +433,20 @@ def test_plugin_is_registered(cli):
 @pytest.mark.blender
 @pytest.mark.parametrize("example", [
     pytest.param("phone_dial", marks=pytest.mark.xfail(
-        strict=True, reason="known synthesis instability (issue 5): the phone's contact key poses come from "
-                            "multi-start least-squares solves that land in different minima when the FBX round "
-                            "trip changes the mesh and keys at float precision (hands ~0.3 m apart)")),
+        strict=True, reason="known synthesis problems (issue 5): with the bundled phone package the CLI "
+                            "reports an unreachable contact, and the contact key poses come from multi-start "
+                            "least-squares solves that land in different minima when the FBX round trip changes "
+                            "the mesh at float precision (hands ~0.3 m apart)")),
     "pestle_crush"])
 def test_cross_format_agreement(blender_exe, tmp_path, cli, example):
     """An example as glb and as fbx converts to the same hand motion (within 1 mm), and the FBX
-    output of the conversion carries that motion. Skipped while the glTF path itself cannot convert
-    the example (no trained package yet, synthesis not there): that is tested elsewhere."""
+    output of the conversion carries that motion. Fails while the glTF path itself cannot convert
+    the example."""
     src = EXAMPLES / f"{example}.glb"
     ref = tmp_path / "ref.glb"
     rc, out, err = cli(src, ref)
     if rc != 0:
-        pytest.skip(f"the glTF path cannot convert {example} yet: {err.strip()[:200]}")
+        pytest.fail(f"the glTF path cannot convert {example}: {err.strip()[:200]}")
     fbx_in = tmp_path / "phone.fbx"
     assert cli("copy", src, fbx_in)[0] == 0
     outs = {"fbx->glb": tmp_path / "from_fbx.glb", "fbx->fbx": tmp_path / "from_fbx.fbx", "glb->fbx": tmp_path / "to.fbx"}

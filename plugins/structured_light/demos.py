@@ -488,12 +488,10 @@ class GraspLiftRelease(Demo):
             wrist, ang = grasp_w, _blend(self.open, self.grip, minjerk(s))
         elif name in ("lift", "carry", "lower"):
             u = {"lift": minjerk(s), "carry": 1.0, "lower": 1.0 - minjerk(s)}[name]
-            lift = pose_lerp(np.eye(4), self.lift, u)
             trem = self.tremor(t) if name == "carry" else np.eye(4)
             pose = _T(self.lift[:3, 3] * u) @ self.P0 @ pose_lerp(np.eye(4), trem, min(u * 3, 1.0))
-            del lift
             wrist, ang = pose @ self.rel, self.grip
-            moving = name != "carry" or True
+            moving = True  # carried: in the hand, off the table
         elif name == "release":
             wrist, ang = grasp_w, _blend(self.grip, self.open, minjerk(s))
         elif name == "withdraw":

@@ -52,11 +52,39 @@ def _check_output(out: Path, src: Path | None, in_place: bool):
         raise UnsupportedFormat(f"cannot write {out.suffix or '(no extension)'!r} files (writable: {_exts('can_write')})", out)
 
 
-def write(asset: Asset, path, *, in_place: bool = False, **options) -> Path:
+def output_kind(path) -> str | None:
+    """The in-memory asset kind (``"gltf"``, ``"usd"``) the writer of ``path``'s extension takes."""
+    suffix = Path(path).suffix.lower()
+    kinds = [f.kind for f in _formats() if f.can_write and suffix in f.extensions]
+    return kinds[0] if kinds else None
+
+
+def as_kind(asset: Asset, kind: str | None, warnings: list | None = None) -> Asset:
+    """``asset`` itself if it already is of ``kind`` (or ``kind`` is None), else the asset a
+    ``hoconv_convert_asset`` plugin makes of it; what the conversion drops is appended to
+    ``warnings`` (or printed to stderr when ``warnings`` is None)."""
+    if kind is None or asset.format == kind:
+        return asset
+    res = get_plugin_manager().hook.hoconv_convert_asset(asset=asset, format=kind, options={})
+    if res is None:
+        raise UnsupportedFormat(f"no plugin converts a {asset.format} asset to {kind}", asset.path)
+    new, notes = res
+    if warnings is None:
+        import sys
+        for w in notes:
+            print(f"hoconv: warning: {w}", file=sys.stderr)
+    else:
+        warnings.extend(notes)
+    return new
+
+
+def write(asset: Asset, path, *, in_place: bool = False, warnings: list | None = None, **options) -> Path:
     """Write ``asset`` to ``path`` atomically (temp file + rename); refuses to overwrite the file
-    the asset was read from unless ``in_place``."""
+    the asset was read from unless ``in_place``. An asset of another kind than the output's
+    format takes is converted first (:func:`as_kind`)."""
     path = Path(path)
     _check_output(path, asset.path, in_place)
+    asset = as_kind(asset, output_kind(path), warnings)
     with atomic_output(path) as tmp:
         ok = get_plugin_manager().hook.hoconv_write_asset(asset=asset, path=tmp, options=options)
         if not ok:

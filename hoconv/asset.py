@@ -20,6 +20,13 @@ class FormatInfo:
     can_read: bool
     can_write: bool
     description: str = ""
+    #: the in-memory asset kind its reader returns and its writer takes (default: ``name``); the
+    #: FBX plugin reads and writes glTF assets, through Blender
+    asset_format: str | None = None
+
+    @property
+    def kind(self) -> str:
+        return self.asset_format or self.name
 
 
 class Asset(abc.ABC):
@@ -59,6 +66,47 @@ class Asset(abc.ABC):
     @abc.abstractmethod
     def sample_world(self, nodes: list[str], times, animation: str | None = None) -> np.ndarray:
         """(N, T, 4, 4) world transforms of ``nodes`` at ``times`` (seconds)."""
+
+    # -- structure: what synthesis reads besides sample_world ------------------------------------
+    # Nodes are addressed by name (or "#<index>") or by their index into node_names(). Readers
+    # override these; the defaults say which format lacks them, as a one-line InputError.
+    def _unsupported(self, what: str):
+        from hoconv.errors import InputError
+        raise InputError(f"{self.format or type(self).__name__} assets do not provide {what}", self.path)
+
+    def node_index(self, name) -> int:
+        """Index into :meth:`node_names` of ``name`` (a name or ``#<index>``; an int passes
+        through); InputError if it is missing or ambiguous."""
+        self._unsupported("node lookup")
+
+    def node_parents(self) -> np.ndarray:
+        """(N,) index of each node's parent in :meth:`node_names`, -1 for roots."""
+        self._unsupported("the node hierarchy")
+
+    def subtree(self, name) -> list[int]:
+        """Indices of the node and all its descendants, the node first, then in document order."""
+        root = self.node_index(name)
+        par = self.node_parents()
+        inside = np.zeros(len(par), bool)
+        inside[root] = True
+        changed = True
+        while changed:  # propagate membership down the hierarchy (depth iterations)
+            new = inside | ((par >= 0) & inside[np.maximum(par, 0)])
+            changed = bool((new != inside).any())
+            inside = new
+        return [root] + [int(i) for i in np.flatnonzero(inside) if i != root]
+
+    def rest_local(self, name) -> np.ndarray:
+        """(4, 4) the node's rest (un-animated) transform relative to its parent, in metres, +Y up."""
+        self._unsupported("rest transforms")
+
+    def mesh_triangles(self, name) -> tuple[np.ndarray, np.ndarray] | None:
+        """((V, 3) float64, (F, 3) int64) triangles of the node's own mesh (every triangle
+        primitive merged) in the node's frame, metres, +Y up; None if the node has no mesh."""
+        self._unsupported("meshes")
+
+    def check_keys(self) -> None:
+        """InputError naming the animation if any key time or value is NaN or infinite."""
 
     @abc.abstractmethod
     def with_hand(self, rig, motion, *, animation: str | None = None, extras: dict | None = None) -> "Asset":

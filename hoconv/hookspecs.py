@@ -54,6 +54,19 @@ def hoconv_write_asset(asset, path, options):
 
 
 @hookspec(firstresult=True)
+def hoconv_convert_asset(asset, format, options):
+    """Re-express ``asset`` as an in-memory asset of kind ``format`` (``"gltf"``, ``"usd"``: the
+    :attr:`hoconv.asset.FormatInfo.asset_format` a writer takes). Called: first result.
+
+    Used when the output's format differs from the input's (``hoconv in.usda out.glb``): the core
+    converts before attaching the hand, so the hand is written natively (a glTF skin, UsdSkel).
+    Return ``(new_asset, warnings)`` -- the same scene, node names, transforms, animation (in
+    metres, +Y up, seconds) and hoconv tags; ``warnings`` a list of one-line strings naming what the
+    target cannot hold -- or None if this plugin does not convert between these kinds.
+    """
+
+
+@hookspec(firstresult=True)
 def hoconv_new_asset(format, options):
     """Create an empty asset of ``format`` (e.g. ``"gltf"``). Called: first result.
 

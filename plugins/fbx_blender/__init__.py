@@ -26,7 +26,7 @@ EXTENSIONS = (".fbx",)
 def hoconv_asset_formats():
     return [FormatInfo("fbx", EXTENSIONS, True, True,
                        "FBX (binary 7.1+) through Blender; bpy is installed into a private venv on first use "
-                       "or taken from HOCONV_BLENDER")]
+                       "or taken from HOCONV_BLENDER", asset_format="gltf")]
 
 
 @hookimpl

@@ -28,6 +28,8 @@ class GltfAsset(Asset):
 
     def node_index(self, name: str) -> int:
         """Index of the node called ``name`` (or ``#<index>``); InputError if missing/ambiguous."""
+        if isinstance(name, (int, np.integer)):
+            return int(name)
         names = self.node_names()
         hits = [i for i, n in enumerate(names) if n == name]
         if not hits and name.startswith("#") and name[1:].isdigit() and int(name[1:]) < len(names):
@@ -37,6 +39,50 @@ class GltfAsset(Asset):
         if len(hits) > 1:
             raise InputError(f"{len(hits)} nodes are named {name!r}; names must be unique", self.path)
         return hits[0]
+
+    def node_parents(self) -> np.ndarray:
+        return anim.parents(self.doc)
+
+    def subtree(self, name) -> list[int]:
+        nodes = self._nodes()
+        out, stack = [], [self._index_of(name)]
+        while stack:
+            i = stack.pop()
+            out.append(i)
+            stack.extend(reversed(nodes[i].get("children", [])))
+        return out
+
+    def _index_of(self, node) -> int:
+        return int(node) if isinstance(node, (int, np.integer)) else self.node_index(node)
+
+    def rest_local(self, name) -> np.ndarray:
+        return anim.node_rest_matrix(self._nodes()[self._index_of(name)])
+
+    def mesh_triangles(self, name):
+        node = self._nodes()[self._index_of(name)]
+        if "mesh" not in node:
+            return None
+        vs, fs, n = [], [], 0
+        for p in self.doc.json["meshes"][node["mesh"]].get("primitives", []):
+            if p.get("mode", 4) != 4 or "POSITION" not in p.get("attributes", {}):
+                continue
+            v = self.doc.read_accessor(p["attributes"]["POSITION"]).astype(np.float64)
+            f = self.doc.read_accessor(p["indices"]).reshape(-1, 3).astype(np.int64) if "indices" in p else \
+                np.arange(len(v) - len(v) % 3).reshape(-1, 3)
+            vs.append(v)
+            fs.append(f + n)
+            n += len(v)
+        if not vs:
+            return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
+        return np.vstack(vs), np.vstack(fs)
+
+    def check_keys(self) -> None:
+        for a, an in enumerate(self.doc.json.get("animations", []) or []):
+            for s in an.get("samplers", []):
+                for acc in (s.get("input"), s.get("output")):
+                    if acc is not None and not np.all(np.isfinite(self.doc.read_accessor(acc))):
+                        name = an.get("name", f"#{a}")
+                        raise InputError(f"animation {name!r} has NaN or infinite keys (accessor {acc})", self.path)
 
     def tagged_objects(self) -> list[tuple[str, dict]]:
         out = []

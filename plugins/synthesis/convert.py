@@ -60,9 +60,12 @@ def convert(src, dst, *, rig="adult_right", hand=None, package=None, packages=()
         "metrics": figures,
         "warnings": list(state.warnings),
     }
-    anims = asset.animation_names()
     t = time.perf_counter()
-    out = asset.with_hand(the_rig, motion, animation=anims[0] if anims else None, extras=record)
+    conv_warnings = []
+    target = api.as_kind(asset, api.output_kind(dst), conv_warnings)  # e.g. in.usda -> out.glb
+    record["warnings"] += conv_warnings
+    anims = target.animation_names()
+    out = target.with_hand(the_rig, motion, animation=anims[0] if anims else None, extras=record)
     api.write(out, dst, in_place=in_place)
     timings["write"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_all

@@ -83,56 +83,6 @@ class ObjectTrack:
 
 
 # ---------------------------------------------------------------------------------------------
-def _doc(asset):
-    doc = getattr(asset, "doc", None)
-    if doc is None:
-        raise InputError(f"synthesis reads {asset.format} assets through the glTF document only (for now)", asset.path)
-    return doc
-
-
-def _subtree(asset, root: int) -> list[int]:
-    nodes = _doc(asset).json.get("nodes", [])
-    out, stack = [], [root]
-    while stack:
-        i = stack.pop()
-        out.append(i)
-        stack.extend(reversed(nodes[i].get("children", [])))
-    return out
-
-
-def _rest_local(asset, index: int) -> np.ndarray:
-    from hoconv_plugins.gltf.animation import node_rest_matrix
-    return node_rest_matrix(_doc(asset).json["nodes"][index])
-
-
-def _mesh_triangles(asset, mesh_index: int) -> tuple[np.ndarray, np.ndarray]:
-    doc = _doc(asset)
-    vs, fs, n = [], [], 0
-    for p in doc.json["meshes"][mesh_index].get("primitives", []):
-        if p.get("mode", 4) != 4 or "POSITION" not in p.get("attributes", {}):
-            continue
-        v = doc.read_accessor(p["attributes"]["POSITION"]).astype(np.float64)
-        f = doc.read_accessor(p["indices"]).reshape(-1, 3).astype(np.int64) if "indices" in p else \
-            np.arange(len(v)).reshape(-1, 3)
-        vs.append(v)
-        fs.append(f + n)
-        n += len(v)
-    if not vs:
-        return np.zeros((0, 3)), np.zeros((0, 3), np.int64)
-    return np.vstack(vs), np.vstack(fs)
-
-
-def _check_keys(asset):
-    """InputError if any animation sampler holds a NaN or infinite key time or value."""
-    doc = _doc(asset)
-    for a, an in enumerate(doc.json.get("animations", []) or []):
-        for s in an.get("samplers", []):
-            for acc in (s.get("input"), s.get("output")):
-                if acc is not None and not np.all(np.isfinite(doc.read_accessor(acc))):
-                    name = an.get("name", f"#{a}")
-                    raise InputError(f"animation {name!r} has NaN or infinite keys (accessor {acc})", asset.path)
-
-
 def find_object_node(asset, name: str | None = None) -> tuple[str, str]:
     """(node name, object id): the node named ``name`` or the (single) tagged object node."""
     tagged = asset.tagged_objects()
@@ -281,7 +231,7 @@ def object_track(asset, package, *, object_name: str | None = None, contacts=Non
                            package.path)
     if not asset.animation_names():
         raise InputError("the asset has no animation: animate the object first", asset.path)
-    _check_keys(asset)
+    asset.check_keys()
     t0, t1 = asset.time_range(animation)
     if not (np.isfinite(t0) and np.isfinite(t1)) or t1 <= t0:
         raise InputError(f"the animation has no duration ({t0}..{t1} s)", asset.path)
@@ -303,18 +253,17 @@ def object_track(asset, package, *, object_name: str | None = None, contacts=Non
         ctimes.append(float(c["time"]))
     times = np.unique(np.round(np.r_[grid, ctimes], 9))
     names = asset.node_names()
-    doc = _doc(asset)
     root = asset.node_index(node)
-    sub = _subtree(asset, root)
-    mesh_nodes = [i for i in sub if "mesh" in doc.json["nodes"][i]]
+    sub = asset.subtree(root)
+    meshes = {i: m for i in sub if (m := asset.mesh_triangles(i)) is not None}
+    mesh_nodes = list(meshes)
     arts = package.articulations if package is not None else []
     art_nodes = []
     for a in arts:
         if a.get("node") not in names:
             raise InputError(f"articulation {a.get('name')!r}: the asset has no node {a.get('node')!r}", asset.path)
         art_nodes.append(asset.node_index(a["node"]))
-    from hoconv_plugins.gltf.animation import parents
-    par = parents(doc)
+    par = asset.node_parents()
     apar = [int(par[i]) for i in art_nodes]
     want = [root] + mesh_nodes + art_nodes + [p for p in apar if p >= 0]
     world = asset.sample_world(want, times, animation)
@@ -326,14 +275,14 @@ def object_track(asset, package, *, object_name: str | None = None, contacts=Non
         np.zeros((len(times), 0, 4, 4))
     parts = []
     for i in mesh_nodes:
-        v, f = _mesh_triangles(asset, doc.json["nodes"][i]["mesh"])
+        v, f = meshes[i]
         parts.append((names[i], v, f))
     values = {}
     base = 1 + len(mesh_nodes)
     pw = {p: world[base + len(art_nodes) + k] for k, p in enumerate([p for p in apar if p >= 0])}
     for k, a in enumerate(arts):
         local = world[base + k] if apar[k] < 0 else np.linalg.inv(pw[apar[k]]) @ world[base + k]
-        motion = np.linalg.inv(_rest_local(asset, art_nodes[k])) @ local
+        motion = np.linalg.inv(asset.rest_local(art_nodes[k])) @ local
         values[a["name"]] = articulation_value(motion, a.get("type"), a.get("axis", [0, 0, 1]))
     states = package.states if package is not None else []
     snames = tuple(s["name"] for s in states)

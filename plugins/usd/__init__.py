@@ -55,6 +55,24 @@ def hoconv_write_asset(asset, path, options):
 
 
 @hookimpl
+def hoconv_convert_asset(asset, format, options):
+    """glTF -> USD (metres, +Y up, 30 time codes/s, the hand's frame rate) and USD -> glTF."""
+    from .asset import UsdAsset
+
+    if format == "usd" and asset.format == "gltf":
+        from .from_gltf import dropped_by_usd, stage_from_gltf
+
+        stage = stage_from_gltf(asset, time_codes_per_second=30.0,
+                                identifier=f"{Path(asset.path).stem if asset.path else 'hoconv'}.usda")
+        return UsdAsset(stage, asset.path, new=False), dropped_by_usd(asset)
+    if format == "gltf" and isinstance(asset, UsdAsset):
+        from .to_gltf import gltf_from_stage
+
+        return gltf_from_stage(asset)
+    return None
+
+
+@hookimpl
 def hoconv_new_asset(format, options):
     if format != "usd":
         return None

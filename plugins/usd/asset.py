@@ -87,6 +87,30 @@ def to_vt(value):
     return json.dumps(value, sort_keys=True, default=str)
 
 
+def fan_triangulate(counts, indices) -> np.ndarray:
+    """(F, 3) int64 triangles of polygons (``faceVertexCounts``, ``faceVertexIndices``), each
+    polygon fanned from its first vertex; polygons with fewer than 3 vertices are dropped."""
+    counts = np.asarray(counts, dtype=np.int64)
+    indices = np.asarray(indices, dtype=np.int64)
+    if counts.size == 0 or counts.sum() > len(indices):
+        return np.zeros((0, 3), np.int64)
+    start = np.r_[0, np.cumsum(counts)[:-1]]
+    ntri = np.maximum(counts - 2, 0)
+    first = np.repeat(start, ntri)
+    k = np.arange(int(ntri.sum())) - np.repeat(np.cumsum(ntri) - ntri, ntri) + 1
+    return np.stack([indices[first], indices[first + k], indices[first + k + 1]], axis=1)
+
+
+def _plain(value):
+    """Nested floats of a Gf value (vectors, quaternions, matrices) for a finiteness check."""
+    if isinstance(value, Gf.Quatd | Gf.Quatf | Gf.Quath):
+        return [value.GetReal(), *value.GetImaginary()]
+    try:
+        return [_plain(v) for v in value]
+    except TypeError:
+        return float(value)
+
+
 class UsdAsset(Asset):
     format = "usd"
 
@@ -195,19 +219,6 @@ class UsdAsset(Asset):
                 out[i] = joint_at.get((skel.GetPath(), parent), prim_at[skel.GetPath()]) if parent else prim_at[skel.GetPath()]
         return out
 
-    def subtree(self, name) -> list[int]:
-        """Indices of ``name`` and all its descendants, in document order."""
-        root = self.node_index(name)
-        par = self.node_parents()
-        out = []
-        for i in range(len(par)):
-            j = i
-            while j >= 0 and j != root:
-                j = par[j]
-            if j == root:
-                out.append(i)
-        return out
-
     def rest_local(self, name) -> np.ndarray:
         """(4, 4) rest local transform of a prim (hoconv conventions): each xform op at its
         default value, or at its first time sample when it has no default."""
@@ -236,17 +247,23 @@ class UsdAsset(Asset):
         pts = np.array(mesh.GetPointsAttr().Get(t) or [], dtype=np.float64).reshape(-1, 3)
         counts = np.array(mesh.GetFaceVertexCountsAttr().Get(t) or [], dtype=np.int64)
         idx = np.array(mesh.GetFaceVertexIndicesAttr().Get(t) or [], dtype=np.int64)
-        tris = []
-        start = 0
-        for n in counts:
-            f = idx[start:start + n]
-            tris.extend([f[0], f[k], f[k + 1]] for k in range(1, n - 1))
-            start += n
-        faces = np.array(tris, dtype=np.int64).reshape(-1, 3)
+        faces = fan_triangulate(counts, idx)
         if str(mesh.GetOrientationAttr().Get()) == "leftHanded":
             faces = faces[:, ::-1]
         c = self.conversion()
         return pts @ c[:3, :3].T, faces
+
+    def check_keys(self) -> None:
+        """InputError naming the prim and attribute of the first NaN / infinite time sample."""
+        for prim in Usd.PrimRange.Stage(self.stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+            if not prim.IsA(UsdGeom.Xformable):
+                continue
+            for op in UsdGeom.Xformable(prim).GetOrderedXformOps():
+                attr = op.GetAttr()
+                for t in attr.GetTimeSamples():
+                    v = np.asarray(_plain(attr.Get(t)), dtype=np.float64)
+                    if not np.all(np.isfinite(v)):
+                        raise InputError(f"{attr.GetPath()} has a NaN or infinite time sample at {t:g}", self.path)
 
     def tagged_objects(self) -> list[tuple[str, dict]]:
         out = []

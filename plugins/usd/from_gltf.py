@@ -7,7 +7,7 @@ double precision: USD slerps a quatf in float, 1e-5 off for large steps); STEP a
 CUBICSPLINE channels are resampled at 60 Hz), each mesh (triangles only) a child ``Mesh`` prim
 ``<node>_geom`` with a displayColor from its material, node ``extras`` the prim's ``customData``
 and ``asset.extras`` the layer's ``customLayerData``. Skins, cameras, morph targets, textures
-are not carried over. Optionally in other units / Z up (the stage then reads back identically
+are not carried over (:func:`dropped_by_usd` names them). Optionally in other units / Z up (the stage then reads back identically
 through :class:`~hoconv_plugins.usd.asset.UsdAsset`).
 
     python -m hoconv_plugins.usd.from_gltf in.glb out.usda [--cm] [--z-up] [--fps 24]
@@ -144,7 +144,7 @@ def stage_from_gltf(asset, *, meters_per_unit: float = 1.0, up_axis: str = "Y",
             for op, path_, rest in zip(ops, ("translation", "rotation", "scale"), (t, q, s)):
                 if path_ in animated:
                     times = keys_of(animated[path_])
-                    vals = ganim.sample_sampler(doc, animated[path_], path_, times)
+                    vals = np.concatenate([rest[None], ganim.sample_sampler(doc, animated[path_], path_, times)])
                 else:
                     times, vals = None, rest[None]
                 if path_ == "translation":
@@ -157,10 +157,9 @@ def stage_from_gltf(asset, *, meters_per_unit: float = 1.0, up_axis: str = "Y",
                 else:
                     vals = vals @ perm.T
                     conv = [Gf.Vec3f(*map(float, x)) for x in vals]
-                if times is None:
-                    op.Set(conv[0])
-                else:
-                    for tk, val in zip(times, conv):
+                op.Set(conv[0])  # the node's rest value as the op's default (read back as its rest)
+                if times is not None:
+                    for tk, val in zip(times, conv[1:]):
                         op.Set(val, Usd.TimeCode(float(tk) * time_codes_per_second))
         if "mesh" in node:
             add_mesh(prim.GetPath(), _unique(f"{name}_geom", used_names), node["mesh"])
@@ -178,6 +177,29 @@ def stage_from_gltf(asset, *, meters_per_unit: float = 1.0, up_axis: str = "Y",
         cld["hoconv"] = to_vt(ex["hoconv"])
     stage.GetRootLayer().customLayerData = cld
     return stage
+
+
+def dropped_by_usd(asset) -> list[str]:
+    """One warning naming what of ``asset`` (a GltfAsset) :func:`stage_from_gltf` does not carry."""
+    j = asset.doc.json
+    what = []
+    for key, label in (("skins", "skin"), ("cameras", "camera"), ("images", "image"), ("textures", "texture")):
+        n = len(j.get(key) or [])
+        if n:
+            what.append(f"{n} {label}{'s' if n > 1 else ''}")
+    morph = sum(1 for m in j.get("meshes", []) or [] for p in m.get("primitives", []) if p.get("targets"))
+    if morph:
+        what.append(f"{morph} morph-target primitive{'s' if morph > 1 else ''}")
+    other = sum(1 for m in j.get("meshes", []) or [] for p in m.get("primitives", []) if p.get("mode", 4) != 4)
+    if other:
+        what.append(f"{other} non-triangle primitive{'s' if other > 1 else ''}")
+    weights = sum(1 for a in j.get("animations", []) or [] for c in a.get("channels", [])
+                  if c.get("target", {}).get("path") == "weights")
+    if weights:
+        what.append(f"{weights} morph-weight channel{'s' if weights > 1 else ''}")
+    if j.get("extensionsUsed"):
+        what.append("extensions " + ", ".join(j["extensionsUsed"]))
+    return [f"glTF -> USD: not carried over: {', '.join(what)}"] if what else []
 
 
 def write_from_gltf(src, out, **options) -> Path:

@@ -63,11 +63,11 @@ def as_kind(asset: Asset, kind: str | None, warnings: list | None = None) -> Ass
     """``asset`` itself if it already is of ``kind`` (or ``kind`` is None), else the asset a
     ``hoconv_convert_asset`` plugin makes of it; what the conversion drops is appended to
     ``warnings`` (or printed to stderr when ``warnings`` is None)."""
-    if kind is None or asset.format == kind:
+    if kind is None or asset.kind == kind:
         return asset
     res = get_plugin_manager().hook.hoconv_convert_asset(asset=asset, format=kind, options={})
     if res is None:
-        raise UnsupportedFormat(f"no plugin converts a {asset.format} asset to {kind}", asset.path)
+        raise UnsupportedFormat(f"no plugin converts a {asset.kind} asset to {kind}", asset.path)
     new, notes = res
     if warnings is None:
         import sys

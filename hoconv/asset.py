@@ -41,6 +41,12 @@ class Asset(abc.ABC):
     #: the file it was read from (None for a new asset)
     path: Path | None = None
 
+    @property
+    def kind(self) -> str:
+        """The in-memory kind (``"gltf"``, ``"usd"``) writers and converters dispatch on; the
+        same as :attr:`format` except for formats read through another one's model (FBX)."""
+        return self.format
+
     @abc.abstractmethod
     def summary(self) -> dict:
         """JSON-ready description for ``hoconv inspect``: nodes, animations (with durations),

@@ -437,11 +437,13 @@ def test_plugin_is_registered(cli):
                             "reports an unreachable contact, and the contact key poses come from multi-start "
                             "least-squares solves that land in different minima when the FBX round trip changes "
                             "the mesh at float precision (hands ~0.3 m apart)")),
-    "pestle_crush"])
+    "pestle_crush", "cup_pour", "camera_zoom"])
 def test_cross_format_agreement(blender_exe, tmp_path, cli, example):
-    """An example as glb and as fbx converts to the same hand motion (within 1 mm), and the FBX
-    output of the conversion carries that motion. Fails while the glTF path itself cannot convert
-    the example."""
+    """An example as glb, fbx and usda converts to the same hand motion (within 1 mm) whatever the
+    input and output formats, and each output carries that motion. Fails while the glTF path
+    itself cannot convert the example."""
+    from hoconv_plugins.usd.from_gltf import write_from_gltf
+
     src = EXAMPLES / f"{example}.glb"
     ref = tmp_path / "ref.glb"
     rc, out, err = cli(src, ref)
@@ -449,10 +451,14 @@ def test_cross_format_agreement(blender_exe, tmp_path, cli, example):
         pytest.fail(f"the glTF path cannot convert {example}: {err.strip()[:200]}")
     fbx_in = tmp_path / "phone.fbx"
     assert cli("copy", src, fbx_in)[0] == 0
-    outs = {"fbx->glb": tmp_path / "from_fbx.glb", "fbx->fbx": tmp_path / "from_fbx.fbx", "glb->fbx": tmp_path / "to.fbx"}
-    assert cli(fbx_in, outs["fbx->glb"])[0] == 0
-    assert cli(fbx_in, outs["fbx->fbx"])[0] == 0
-    assert cli(src, outs["glb->fbx"])[0] == 0
+    usd_in = write_from_gltf(src, tmp_path / "in.usda")
+    outs = {"fbx->glb": (fbx_in, tmp_path / "from_fbx.glb"), "fbx->fbx": (fbx_in, tmp_path / "from_fbx.fbx"),
+            "glb->fbx": (src, tmp_path / "to.fbx"), "fbx->usda": (fbx_in, tmp_path / "from_fbx.usda"),
+            "usda->fbx": (usd_in, tmp_path / "from_usd.fbx")}
+    for name, (a_in, a_out) in outs.items():
+        rc, _, err = cli(a_in, a_out, "-q")
+        assert rc == 0, f"{name}: {err.strip()}"
+    outs = {k: v[1] for k, v in outs.items()}
     a = api.read(ref)
     hand = a.summary()["hoconv"]["hands"][0]
     joints = [f"{hand['side']}_{j}" for j in JOINTS]

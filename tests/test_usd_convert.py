@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from pxr import Sdf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
 from hoconv import api
 from hoconv.hand import JOINTS, TOPO_ORDER
@@ -187,3 +187,21 @@ def test_usd_nan_sample_is_refused(tmp_path, cli):
     rc, _, err = cli(src, out)
     assert rc == 2 and "NaN" in err and str(src.name) in err and len(err.strip().splitlines()) == 1
     assert not out.exists() and not list(tmp_path.glob(".out.usda*"))
+
+
+def test_copy_across_formats_names_what_is_dropped(tmp_path, cli, khronos_samples):
+    """``hoconv copy in.glb out.usda`` converts; a skinned sample's skin is named in one warning;
+    back to .glb, every node's animated world transform is kept."""
+    sample = next(p for p in khronos_samples if api.read(p).doc.json.get("skins"))
+    out = tmp_path / "sample.usda"
+    rc, _, err = cli("copy", sample, out)
+    assert rc == 0, err
+    warn = [ln for ln in err.splitlines() if "warning" in ln]
+    assert len(warn) == 1 and "glTF -> USD: not carried over" in warn[0] and "1 skin" in warn[0]
+    a = api.read(sample)
+    back = api.read(api.copy(out, tmp_path / "back.glb"))
+    names = [n for n in a.node_names() if not n.startswith("#")]
+    t = np.linspace(*a.time_range(), 9) if a.animation_names() else [0.0]
+    usd_names = [Tf.MakeValidIdentifier(n) for n in names]  # USD prim names are identifiers
+    assert set(usd_names) <= set(back.node_names())
+    assert np.abs(back.sample_world(usd_names, t) - a.sample_world(names, t)).max() < 1e-5

@@ -45,6 +45,7 @@ class FbxAsset(GltfAsset):
     """An FBX read through Blender: the glTF view of it, ``path`` the .fbx file."""
 
     format = "fbx"
+    kind = "gltf"  # the glTF model of the scene Blender exported
 
     def __init__(self, doc, path, info: dict | None = None):
         super().__init__(doc, path)

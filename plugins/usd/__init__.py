@@ -59,7 +59,7 @@ def hoconv_convert_asset(asset, format, options):
     """glTF -> USD (metres, +Y up, 30 time codes/s, the hand's frame rate) and USD -> glTF."""
     from .asset import UsdAsset
 
-    if format == "usd" and asset.format == "gltf":
+    if format == "usd" and asset.kind == "gltf":
         from .from_gltf import dropped_by_usd, stage_from_gltf
 
         stage = stage_from_gltf(asset, time_codes_per_second=30.0,

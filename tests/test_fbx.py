@@ -432,12 +432,7 @@ def test_plugin_is_registered(cli):
 
 @pytest.mark.blender
 @pytest.mark.parametrize("example", [
-    pytest.param("phone_dial", marks=pytest.mark.xfail(
-        strict=True, reason="known synthesis problems (issue 5): with the bundled phone package the CLI "
-                            "reports an unreachable contact, and the contact key poses come from multi-start "
-                            "least-squares solves that land in different minima when the FBX round trip changes "
-                            "the mesh at float precision (hands ~0.3 m apart)")),
-    "pestle_crush", "cup_pour", "camera_zoom"])
+    "phone_dial", "pestle_crush", "cup_pour", "camera_zoom"])
 def test_cross_format_agreement(blender_exe, tmp_path, cli, example):
     """An example as glb, fbx and usda converts to the same hand motion (within 1 mm) whatever the
     input and output formats, and each output carries that motion. Fails while the glTF path

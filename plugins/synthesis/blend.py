@@ -18,16 +18,20 @@ adding its correction with a smooth (raised-cosine) window that is 1 at the cont
 segment's ends
 (or the neighbouring contacts), so several contacts inside one replay are all met exactly.
 
-Options (defaults): ``alpha`` 10.
+On the output rig the blended segment is then kept out of the object like the interpolated frames
+(:func:`interpolate.clear_intervals`, between the segment's ends and its contacts), unless that
+would make any DOF's largest per-frame step grow (a quick observed transition stays as observed).
+
+Options (defaults): ``alpha`` 10, ``clear`` True.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from .interpolate import in_segment, sample_replay
+from .interpolate import clear_intervals, in_segment, sample_replay
 from .state import SynthState, replace
 
-DEFAULTS = {"alpha": 10.0}
+DEFAULTS = {"alpha": 10.0, "clear": True}
 
 
 def eq3(theta0, replay_increments, theta1, alpha: float) -> np.ndarray:
@@ -69,6 +73,10 @@ def blend(**options):
                 w = np.where((t < a) | (t > b), 0.0, 0.5 - 0.5 * np.cos(np.pi * np.clip(w, 0, 1)))
                 out = out + w[:, None] * delta[None]
             poses[idx] = out
+            if opts["clear"]:
+                fa = [int(idx[0])] + [int(idx[np.argmin(np.abs(t - k.time))]) for k in inner] + [int(idx[-1])]
+                poses = clear_intervals(state, poses, [(a, b, False, False) for a, b in zip(fa[:-1], fa[1:]) if b - a >= 2],
+                                        keep_steps=True)
         return replace(state, poses=poses)
 
     blend_pass.__name__ = "blend"

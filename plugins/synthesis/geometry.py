@@ -70,10 +70,111 @@ def rebase_poses(poses, old_ref, new_ref) -> np.ndarray:
     return make_pose(w, np.asarray(poses)[..., 6:], new_ref)
 
 
+class _Kinematics:
+    """Per-rig constants of :func:`joint_world`: rest rotation matrices, DOF axes, and for every
+    joint the DOFs that rotate it (in listed order)."""
+
+    def __init__(self, rig: HandRig):
+        self.rest_r = so3.to_matrix(so3.normalize(np.asarray(rig.rest_rotations, dtype=np.float64)))
+        self.rest_t = np.asarray(rig.rest_translations, dtype=np.float64)
+        axes = np.array([d.axis for d in rig.dofs], dtype=np.float64).reshape(-1, 3)
+        self.axes = axes / np.maximum(np.linalg.norm(axes, axis=1, keepdims=True), 1e-30)
+        self.by_joint = [[k for k, d in enumerate(rig.dofs) if JOINT_INDEX[d.joint] == j] for j in range(26)]
+        from hoconv.hand import TOPO_ORDER
+        self.order = [j for j in TOPO_ORDER if PARENTS[j] >= 0]
+        # the joints level by level from the wrist (each level one batched product); the first and
+        # second DOF of each joint (index 20 = none: an identity rotation)
+        depth = {}
+        for j in TOPO_ORDER:
+            depth[j] = 0 if PARENTS[j] < 0 else depth[PARENTS[j]] + 1
+        self.levels = [(np.array([j for j in self.order if depth[j] == L]),
+                        np.array([PARENTS[j] for j in self.order if depth[j] == L]))
+                       for L in range(1, max(depth.values()) + 1)]
+        self.simple = all(len(b) <= 2 for b in self.by_joint)
+        n = len(rig.dofs)
+        self.d1 = np.array([b[0] if len(b) > 0 else n for b in self.by_joint])
+        self.d2 = np.array([b[1] if len(b) > 1 else n for b in self.by_joint])
+
+
+_KIN: dict = {}
+
+
+def _kin(rig: HandRig) -> _Kinematics:
+    key = id(rig)
+    hit = _KIN.get(key)
+    if hit is None or hit[0] is not rig:
+        hit = (rig, _Kinematics(rig))
+        _KIN[key] = hit
+    return hit[1]
+
+
+def _axis_rotations(axes, angles) -> np.ndarray:
+    """(N, D, 3, 3) rotations about unit ``axes`` (D, 3) by ``angles`` (N, D) (Rodrigues)."""
+    c, s = np.cos(angles)[..., None, None], np.sin(angles)[..., None, None]
+    K = np.zeros(axes.shape[:1] + (3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axes[:, 2], axes[:, 1], -axes[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = axes[:, 2], -axes[:, 1], axes[:, 0]
+    outer = axes[:, :, None] * axes[:, None, :]
+    return c * np.eye(3) + s * K + (1.0 - c) * outer
+
+
+def wrist_matrix_fast(pose, ref) -> np.ndarray:
+    """:func:`wrist_matrix` for (N, 26) poses by Rodrigues' formula (same result to rounding)."""
+    r = pose[:, 3:6]
+    ang = np.linalg.norm(r, axis=1)
+    axis = np.where(ang[:, None] > 1e-12, r / np.maximum(ang, 1e-300)[:, None], [1.0, 0.0, 0.0])
+    c, s_ = np.cos(ang)[:, None, None], np.sin(ang)[:, None, None]
+    K = np.zeros((len(r), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -axis[:, 2], axis[:, 1], -axis[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = axis[:, 2], -axis[:, 1], axis[:, 0]
+    Rr = c * np.eye(3) + s_ * K + (1.0 - c) * axis[:, :, None] * axis[:, None, :]
+    m = np.zeros((len(r), 4, 4))
+    m[:, :3, :3] = np.asarray(ref, dtype=np.float64) @ Rr
+    m[:, :3, 3] = pose[:, :3]
+    m[:, 3, 3] = 1.0
+    return m
+
+
 def joint_world(rig: HandRig, poses, ref) -> np.ndarray:
-    """(N, 26, 4, 4) joint transforms in the object's frame for pose vectors (N, 26)."""
+    """(N, 26, 4, 4) joint transforms in the object's frame for pose vectors (N, 26).
+
+    Same result as :func:`hoconv.hand.forward_kinematics` with :meth:`HandRig.local_rotations`
+    (local rotation = rest * R(dof0) * R(dof1)), computed with rotation matrices in one batch."""
     poses = np.atleast_2d(np.asarray(poses, dtype=np.float64))
-    return forward_kinematics(wrist_matrix(poses, ref), rig.local_rotations(poses[:, 6:]), rig.rest_translations)
+    kin = _kin(rig)
+    N = len(poses)
+    R = np.empty((N, 26, 3, 3))
+    t = np.empty((N, 26, 3))
+    W = wrist_matrix_fast(poses, ref)
+    if not len(rig.dofs):
+        return forward_kinematics(W, rig.local_rotations(poses[:, 6:]), rig.rest_translations)
+    D = _axis_rotations(kin.axes, poses[:, 6:6 + len(kin.axes)])
+    root = JOINT_INDEX["wrist"]
+    R[:, root], t[:, root] = W[:, :3, :3], W[:, :3, 3]
+    if kin.simple:
+        D = np.concatenate([D, np.broadcast_to(np.eye(3), (N, 1, 3, 3))], axis=1)
+        loc = kin.rest_r[None] @ D[:, kin.d1] @ D[:, kin.d2]  # (N, 26, 3, 3)
+        for js, ps in kin.levels:
+            Rp = R[:, ps]
+            R[:, js] = Rp @ loc[:, js]
+            t[:, js] = (Rp @ kin.rest_t[js][..., None])[..., 0] + t[:, ps]
+        out = np.zeros((N, 26, 4, 4))
+        out[..., :3, :3] = R
+        out[..., :3, 3] = t
+        out[..., 3, 3] = 1.0
+        return out
+    for j in kin.order:
+        p = PARENTS[j]
+        loc = kin.rest_r[j]
+        for k in kin.by_joint[j]:
+            loc = loc @ D[:, k]
+        R[:, j] = R[:, p] @ loc
+        t[:, j] = R[:, p] @ kin.rest_t[j] + t[:, p]
+    out = np.zeros((N, 26, 4, 4))
+    out[..., :3, :3] = R
+    out[..., :3, 3] = t
+    out[..., 3, 3] = 1.0
+    return out
 
 
 def demonstrator_rig(package) -> HandRig:
@@ -166,13 +267,53 @@ def skin_all(rig: HandRig, jw, chunk: int = 16) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # object signed distance
 # ---------------------------------------------------------------------------------------------
+_O3D = None
+
+
+def open3d_core():
+    """open3d's compiled module (``RaycastingScene``, ``Tensor``) without the package's Python
+    ``__init__``: that one also imports the visualisation stack (dash, plotly, IPython; ~0.5 s of
+    the ~0.85 s import). The extension is registered as ``open3d.pybind`` so a later full
+    ``import open3d`` reuses it; any problem falls back to the plain import."""
+    global _O3D
+    if _O3D is not None:
+        return _O3D
+    import sys
+    mod = sys.modules.get("open3d.pybind")
+    if mod is None and "open3d" not in sys.modules:
+        try:
+            import importlib.machinery
+            import importlib.util
+            import os
+
+            spec = importlib.util.find_spec("open3d")
+            where = list(spec.submodule_search_locations or []) if spec else []
+            files = sorted(f for f in (os.listdir(where[0]) if where else [])
+                           if f.startswith("pybind.") and f.endswith(importlib.machinery.EXTENSION_SUFFIXES[0]))
+            if files and not os.path.isdir(os.path.join(where[0], "cuda")):
+                path = os.path.join(where[0], files[0])
+                loader = importlib.machinery.ExtensionFileLoader("open3d.pybind", path)
+                mspec = importlib.util.spec_from_file_location("open3d.pybind", path, loader=loader)
+                os.environ.setdefault("TCM_ENABLE", "1")  # as open3d/__init__ does
+                mod = importlib.util.module_from_spec(mspec)
+                sys.modules["open3d.pybind"] = mod
+                loader.exec_module(mod)
+        except Exception:  # noqa: BLE001 - the ordinary import below
+            sys.modules.pop("open3d.pybind", None)
+            mod = None
+    if mod is None or not hasattr(mod, "t"):
+        import open3d as mod
+    _O3D = mod
+    return mod
+
+
 class ObjectSDF:
     """Signed distance (m, negative inside) to the object's meshes, each part posed by its own
     transform relative to the object's frame: ``sd(points (N, 3) object frame, part_tf (P, 4, 4))``.
     Exact (open3d RaycastingScene) per part, queried in the part's own frame."""
 
     def __init__(self, parts: list[tuple[str, np.ndarray, np.ndarray]]):
-        import open3d as o3d  # lazily: costs ~0.8 s at import
+        o3d = open3d_core()  # lazily
 
         self.names = [p[0] for p in parts]
         self.scenes = []
@@ -209,6 +350,37 @@ class ObjectSDF:
         return out
 
 
+    def sd_grad(self, points, part_tf, margin: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
+        """(signed distance (N,), its gradient (N, 3), object frame) of object-frame points; points
+        farther than ``margin`` outside every part's box get +margin and a zero gradient. The
+        gradient is the unit direction from the closest surface point (the face normal when the
+        point lies on the surface)."""
+        o3 = self._o3d
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = np.full(len(pts), float(margin))
+        grad = np.zeros((len(pts), 3))
+        for k, sc in enumerate(self.scenes):
+            inv = np.linalg.inv(part_tf[k])
+            local = pts @ inv[:3, :3].T + inv[:3, 3]
+            lo, hi = self.bounds[k]
+            near = np.flatnonzero(np.all((local > lo - margin) & (local < hi + margin), axis=1))
+            if not len(near):
+                continue
+            q = o3.core.Tensor(local[near].astype(np.float32))
+            d = sc.compute_signed_distance(q, nsamples=3).numpy().astype(np.float64)
+            cp = sc.compute_closest_points(q)
+            c = cp["points"].numpy().astype(np.float64)
+            fn = cp["primitive_normals"].numpy().astype(np.float64)
+            v = local[near] - c
+            dist = np.linalg.norm(v, axis=1)
+            gl = np.where((dist > 1e-7)[:, None], v / np.maximum(dist, 1e-30)[:, None] * np.where(d < 0, -1.0, 1.0)[:, None], fn)
+            better = d < out[near]
+            idx = near[better]
+            out[idx] = d[better]
+            grad[idx] = gl[better] @ np.asarray(part_tf[k])[:3, :3].T
+        return out, grad
+
+
 # ---------------------------------------------------------------------------------------------
 # pose solver
 # ---------------------------------------------------------------------------------------------
@@ -221,11 +393,15 @@ def dof_bounds(rig: HandRig) -> tuple[np.ndarray, np.ndarray]:
 def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, prior_weight=None,
                sdf: ObjectSDF | None = None, part_tf=None, surface: HandSurface | None = None,
                clearance: float = 0.0002, free=None, iters: int = 15, tip_weight: float = 300.0,
-               pen_weight: float = 300.0, exclude_from_pen=(), near: float = 0.012) -> tuple[np.ndarray, dict]:
+               pen_weight: float = 300.0, exclude_from_pen=(), near: float = 0.012, normals: dict | None = None,
+               normal_weight: float = 1.0) -> tuple[np.ndarray, dict]:
     """Levenberg-Marquardt on the 26-vector (batched finite-difference Jacobian, limits by
     projection). Residuals: fingertip joints on their targets (``tips`` {joint index: point in
     the object's frame}), closeness to ``prior`` (26,) with ``prior_weight`` (26,), and no hand
-    surface point inside the object (depth + ``clearance``). Returns (pose, info) with
+    surface point inside the object (depth + ``clearance``), and with ``normals`` {tip joint:
+    outward surface normal} the finger pad's outward normal (the rig's ``tip_normals``) turned
+    against the surface normal (the pad lies flat on the target instead of digging its edge in).
+    Returns (pose, info) with
     ``tip_error`` (m, max) and ``penetration`` (m, max depth of the surface points)."""
     x = np.array(x0, dtype=np.float64)
     lo, hi = dof_bounds(rig)
@@ -249,41 +425,67 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
             free = np.array([True] * 6 + [d.joint.split("_")[0] in fingers for d in rig.dofs])
     free = np.ones(26, bool) if free is None else np.asarray(free, bool)
     fidx = np.flatnonzero(free)
+    nj, nt, nl = np.zeros(0, np.int64), np.zeros((0, 3)), np.zeros((0, 3))
+    if normals and len(rig.vertices) and np.any(rig.tip_normals):
+        ib = rig.inverse_binds()
+        nj = np.array(list(normals), dtype=np.int64)
+        nt = np.array([normals[k] for k in normals], dtype=np.float64).reshape(-1, 3)
+        nl = np.stack([ib[j][:3, :3] @ np.asarray(rig.tip_normals)[FINGERS.index(JOINTS[j][:-4])] for j in nj])
+        nl = nl / np.maximum(np.linalg.norm(nl, axis=1, keepdims=True), 1e-30)
 
-    def residuals(X):
-        X = np.atleast_2d(X)
+    rad = surface.radius[sel] if use_pen else None
+
+    def smooth_part(X):
+        """The residuals without the object (rows of X) and the selected surface points."""
         jw = joint_world(rig, X, ref)
         parts = [((X - prior) * pw)]
         if len(tj):
             parts.append((tip_weight * (jw[:, tj][..., :3, 3] - tt)).reshape(len(X), -1))
-        if use_pen:
-            P = surface.points(jw, sel)
-            d = sdf.sd(P.reshape(-1, 3), part_tf, margin=0.02).reshape(len(X), -1)
-            depth = np.maximum(0.0, clearance + surface.radius[sel][None] - d)
-            parts.append(pen_weight * depth)
-        return np.concatenate(parts, axis=1)
+        if len(nj):
+            n = np.einsum("nkij,kj->nki", jw[:, nj, :3, :3], nl)
+            parts.append((normal_weight * (n + nt)).reshape(len(X), -1))
+        return np.concatenate(parts, axis=1), (surface.points(jw, sel) if use_pen else None)
 
+    def evaluate(xx):
+        """(residual vector, penetration gradient rows or None) at one pose."""
+        base, P = smooth_part(xx[None])
+        if not use_pen:
+            return base[0], None
+        d, grad = sdf.sd_grad(P[0], part_tf, margin=0.02)
+        depth = clearance + rad - d
+        act = depth > 0.0
+        return np.concatenate([base[0], pen_weight * np.where(act, depth, 0.0)]), (act, grad)
+
+    # Gauss-Newton / Levenberg-Marquardt: finite differences for the kinematics, the object's
+    # distance linearised at the current pose (its exact gradient), so a Jacobian costs one
+    # batched forward kinematics and no distance queries
     lam = 1e-3
     eps = 1e-5
-    r = residuals(x)[0]
+    r, lin = evaluate(x)
     cost = float(r @ r)
     for _ in range(iters):
         X = np.repeat(x[None], 1 + len(fidx), axis=0)
         X[np.arange(1, len(fidx) + 1), fidx] += eps
-        R = residuals(X)
-        J = (R[1:] - R[0]).T / eps  # (m, nfree)
-        g = J.T @ R[0]
+        B, P = smooth_part(X)
+        J = (B[1:] - B[0]).T / eps  # (m, nfree)
+        if use_pen:
+            act, grad = lin
+            dP = (P[1:] - P[0]) / eps  # (nfree, npts, 3)
+            Jp = -pen_weight * act[None] * np.einsum("fpi,pi->fp", dP, grad)
+            J = np.concatenate([J, Jp.T], axis=0)
+        g = J.T @ r
         H = J.T @ J
         improved = False
+        done = False
         for _try in range(6):
             step = np.linalg.solve(H + lam * (np.diag(np.diag(H)) + 1e-9 * np.eye(len(fidx))), -g)
             xn = x.copy()
             xn[fidx] += step
             xn = np.clip(xn, lo, hi)
-            rn = residuals(xn)[0]
+            rn, linn = evaluate(xn)
             cn = float(rn @ rn)
             if cn < cost:
-                x, r, improved = xn, rn, True
+                x, r, lin, improved = xn, rn, linn, True
                 lam = max(lam * 0.3, 1e-7)
                 done = cost - cn < 1e-4 * max(cost, 1e-30) or np.max(np.abs(step)) < 1e-7
                 cost = cn
@@ -298,6 +500,17 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
         d = sdf.sd(surface.points(jw[None]).reshape(-1, 3), part_tf, margin=0.02) - surface.radius
         info["penetration"] = float(max(0.0, np.max(-d[keep_all]) if keep_all.any() else 0.0))
     return x, info
+
+
+def surface_normal(sdf: ObjectSDF, point, part_tf, h: float = 0.001) -> np.ndarray:
+    """(3,) outward unit normal of the object at ``point`` (object frame): the signed distance's
+    central-difference gradient over +-``h`` (smooth over small float changes of the point)."""
+    p = np.asarray(point, dtype=np.float64).reshape(3)
+    offs = np.concatenate([np.eye(3), -np.eye(3)]) * h
+    d = sdf.sd(p[None] + offs, part_tf)
+    g = (d[:3] - d[3:]) / (2 * h)
+    n = np.linalg.norm(g)
+    return g / n if n > 1e-9 else np.array([0.0, 1.0, 0.0])
 
 
 PALM_JOINTS = tuple(JOINT_INDEX[j] for j in ("wrist", "palm", "index_metacarpal", "middle_metacarpal",
@@ -315,8 +528,10 @@ def palm_push(rig: HandRig, pose, ref, sdf: ObjectSDF, part_tf, clearance: float
     j = np.asarray(rig.skin_joints)
     dom = j[np.arange(len(j)), np.argmax(w, axis=1)]
     idx = np.flatnonzero(np.isin(dom, PALM_JOINTS))
-    jw = joint_world(rig, np.asarray(pose)[None], ref)[0]
-    v = rig.skin(jw)[idx]
+    surf = HandSurface.__new__(HandSurface)
+    surf.kind, surf.w, surf.j, surf.v = "skin", w[idx], j[idx], np.asarray(rig.vertices)[idx]
+    surf.ibind = rig.inverse_binds()
+    v = surf.points(joint_world(rig, np.asarray(pose)[None], ref))[0]
     back = wrist_matrix(pose, ref)[:3, 1]
 
     def depth(s):
@@ -394,3 +609,104 @@ def finger_clear(rig: HandRig, pose, ref, sdf: ObjectSDF, part_tf, clearance: fl
 def finger_chain_of(f: str) -> list[str]:
     from hoconv.hand import finger_chain
     return finger_chain(f)
+
+
+# ---------------------------------------------------------------------------------------------
+# clearing the dense track between key frames
+# ---------------------------------------------------------------------------------------------
+def through_thin_part(rig: HandRig, pose, ref, sdf, part_tf, surface: HandSurface, tolerance: float) -> bool:
+    """Whether the hand's points inside the object disagree on the way out (the mean of their
+    distance gradients is short): the hand lies across a thin part, where a local solve would
+    pick a face by float noise. Inside a thick or convex part they agree."""
+    P = surface.points(joint_world(rig, np.asarray(pose)[None], ref))[0]
+    d, g = sdf.sd_grad(P, part_tf, margin=0.01)
+    inside = d - surface.radius < -tolerance
+    if not inside.any():
+        return False
+    return float(np.linalg.norm(g[inside].mean(axis=0))) < 0.5
+
+
+def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, penetration=None,
+                   surface: HandSurface | None = None, tolerance: float = 0.0008, ramp: int = 6,
+                   clearance: float = 0.0005, rounds: int = 3, iters: int = 10, open_start: bool = False,
+                   open_end: bool = False, keep_steps: bool = False) -> np.ndarray:
+    """Keep the hand out of the object on frames ``lo < t < hi`` of ``poses (T, 26)`` whose end
+    frames are the (cleared) key poses, where the interpolated or frozen hand enters the object
+    (it moves through a part between two contacts, or a part moves into a frozen hand). For the
+    run of frames inside the object (depth > ``tolerance``, ``penetration`` a
+    :class:`metrics.Penetration`) with the most depth in total, a correction is found at its
+    depth-weighted centre: inside a thick part the pose solved clear (close to itself); across a
+    thin part (:func:`through_thin_part`) the pose pulled back along the straight path to the
+    nearer key just far enough. It is added over the run, eased in (``sin^2``) from 0 at ``lo``
+    and out to 0 at ``hi`` over at least ``ramp`` frames where the interval allows (the key frames
+    are untouched). Every decision depends continuously on the input or with a wide margin, so the
+    result does not follow float noise (the same animation from glTF, USD or FBX). Up to
+    ``rounds`` corrections; with ``open_start`` / ``open_end`` the interval runs to the animation's first /
+    last frame (no key there: the correction is held). A correction is kept only if it lowers the
+    summed depth by 10 % without raising the largest one, and with ``keep_steps`` without making
+    any DOF's largest per-frame change grow beyond its own or 0.07 (a quick observed transition)."""
+    poses = np.array(poses, dtype=np.float64)
+    if sdf is None or penetration is None or hi - lo < 2 or not len(rig.vertices):
+        return poses
+    surface = surface or HandSurface(rig)
+    inner = np.arange(lo if open_start else lo + 1, hi + 1 if open_end else hi)
+    depth = penetration.per_frame(joint_world(rig, poses[inner], ref), part_tf[inner])
+    for _ in range(rounds):
+        bad = depth > tolerance
+        if not bad.any():
+            break
+        # the run of frames inside the object with the most depth in total, solved at its
+        # depth-weighted centre (the deepest frame of a plateau of equal depths would follow
+        # float noise) ...
+        edges = np.flatnonzero(np.diff(np.concatenate([[0], bad.astype(np.int8), [0]])))
+        runs = list(zip(edges[::2], edges[1::2] - 1))
+        r0, r1 = max(runs, key=lambda r: (round(float(depth[r[0]:r[1] + 1].sum()), 5), -r[0]))
+        w = depth[r0:r1 + 1]
+        k = int(np.floor(r0 + float((np.arange(len(w)) * w).sum() / w.sum()) + 0.5))
+        f, r0, r1 = int(inner[k]), int(inner[r0]), int(inner[r1])
+        if not through_thin_part(rig, poses[f], ref, sdf, part_tf[f], surface, tolerance):
+            # inside a thick part the way out is clear: solved from where it is
+            x, _info = solve_pose(rig, poses[f], ref, prior=poses[f], sdf=sdf, part_tf=part_tf[f],
+                                  surface=surface, clearance=clearance, iters=iters)
+        else:
+            # across a thin part a local solve would pick a face by float noise: pulled back along
+            # the straight path towards the nearer key (outside) just far enough to leave the
+            # object (the depth along the path is continuous, so is where it falls below the
+            # tolerance); a frozen hand that a thin part closed through is left as it is
+            start = poses[lo] if ((f - lo <= hi - f) and not open_start) or open_end else poses[hi]
+            if np.abs(start - poses[f]).max() <= 1e-3:
+                break
+            s_ = np.linspace(0.0, 1.0, 21)
+            cand = poses[f][None] + s_[:, None] * (start - poses[f])[None]
+            dd = penetration.per_frame(joint_world(rig, cand, ref), np.repeat(part_tf[f][None], len(s_), 0))
+            ok = np.flatnonzero(dd <= tolerance)
+            if not len(ok):
+                break
+            j = int(ok[0])
+            sj = 0.0
+            if j > 0:  # the crossing, linearly between the grid points
+                a0, a1 = dd[j - 1] - tolerance, dd[j] - tolerance
+                sj = s_[j - 1] + (s_[j] - s_[j - 1]) * a0 / max(a0 - a1, 1e-12)
+            x = poses[f] + sj * (start - poses[f])
+        delta = x - poses[f]
+        t = np.arange(lo, hi + 1, dtype=np.float64)
+        a_ = min(max(r0, lo + ramp), max(r1, lo + 1), hi)
+        b_ = max(min(r1, hi - ramp), min(r0, hi - 1), a_)
+        u = np.where(t < a_, (t - lo) / max(a_ - lo, 1), np.where(t > b_, (hi - t) / max(hi - b_, 1), 1.0))
+        if open_start:
+            u = np.where(t <= b_, 1.0, u)
+        if open_end:
+            u = np.where(t >= a_, 1.0, u)
+        bump = np.sin(0.5 * np.pi * np.clip(u, 0.0, 1.0)) ** 2
+        trial = poses.copy()
+        trial[lo:hi + 1] += bump[:, None] * delta[None]
+        d2 = penetration.per_frame(joint_world(rig, trial[inner], ref), part_tf[inner])
+        grew = False
+        if keep_steps:
+            s0 = np.abs(np.diff(poses[lo:hi + 1], axis=0)).max(axis=0)
+            s1 = np.abs(np.diff(trial[lo:hi + 1], axis=0)).max(axis=0)
+            grew = bool(np.any(s1 > np.maximum(s0, 0.06) + 0.01))  # (up to ~4 degrees a frame is no pop)
+        if grew or d2.sum() > 0.9 * depth.sum() or d2.max() > depth.max() + 1e-4:
+            break
+        poses, depth = trial, d2
+    return poses

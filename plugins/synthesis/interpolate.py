@@ -11,8 +11,15 @@ For every frame of the object track outside an observed transition segment:
 * frames inside a segment get the plain stretched replay of the observed transition (the blend
   pass then replaces it with the solution of equation (3)).
 
+On the output rig, every run of frames between key frames that no segment covers is then kept
+out of the object (:func:`geometry.clear_interval`): where the interpolated or frozen hand enters
+it (a finger swept through a part between two presses, a part moving into a frozen hand), a
+correction found at one frame of the run (solved clear there, or across a thin part pulled back
+towards the nearer key just far enough) is eased in and out between the keys, which are left
+untouched.
+
 Options (defaults): ``warp`` "sqrt" (equation (2)); "linear" gives plain linear interpolation
-(the naive baseline uses it).
+(the naive baseline uses it); ``clear`` True.
 """
 from __future__ import annotations
 
@@ -20,7 +27,7 @@ import numpy as np
 
 from .state import SynthState, replace
 
-DEFAULTS = {"warp": "sqrt"}
+DEFAULTS = {"warp": "sqrt", "clear": True}
 
 
 def eq2(phi0, phi1, t, warp: str = "sqrt") -> np.ndarray:
@@ -39,6 +46,39 @@ def sample_replay(seg, times) -> np.ndarray:
 
 def in_segment(seg, times) -> np.ndarray:
     return (times >= seg.start - 1e-9) & (times <= seg.end + 1e-9)
+
+
+def clear_intervals(state: SynthState, poses, bounds, keep_steps: bool = False) -> np.ndarray:
+    """:func:`geometry.clear_interval` on each ``(lo, hi, open_start, open_end)`` frame interval;
+    on the output rig only (a hand with a skin and an object with meshes)."""
+    from . import geometry as geo
+    from .metrics import Penetration
+
+    sdf = state.options.get("_sdf")
+    rig = state.hand
+    if sdf is None or state.space != "rig" or rig is None or not len(getattr(rig, "vertices", ())) or not bounds:
+        return poses
+    cache = state.options.setdefault("_clear_cache", {}) if isinstance(state.options, dict) else {}
+    if cache.get("rig") is not rig:
+        cache.update(rig=rig, pen=Penetration(rig, sdf, stride=4), surface=geo.HandSurface(rig))
+    for a, b, o0, o1 in bounds:
+        poses = geo.clear_interval(rig, poses, state.ref, sdf, state.track.part_tf, a, b, penetration=cache["pen"],
+                                   surface=cache["surface"], open_start=o0, open_end=o1, keep_steps=keep_steps)
+    return poses
+
+
+def clear_free_intervals(state: SynthState, poses, covered, keys) -> np.ndarray:
+    """:func:`clear_intervals` on every run of frames between key frames (and before the first /
+    after the last) that no observed transition covers."""
+    if state.options.get("_sdf") is None or state.space != "rig":
+        return poses
+    T = len(state.times)
+    kf = sorted({state.track.frame_at(k.time) for k in keys})
+    bounds = [(0, kf[0], True, False)] + [(a, b, False, False) for a, b in zip(kf[:-1], kf[1:])] \
+        + [(kf[-1], T - 1, False, True)]
+    bounds = [(a, b, o0, o1) for a, b, o0, o1 in bounds
+              if b - a >= (1 if (o0 or o1) else 2) and not covered[a + 1:b].any()]
+    return clear_intervals(state, poses, bounds)
 
 
 def interpolate(**options):
@@ -72,6 +112,8 @@ def interpolate(**options):
                         poses[f] = eq2(a.pose, b.pose, [u], opts["warp"])[0]
                     else:
                         poses[f] = a.pose
+        if opts["clear"]:
+            poses = clear_free_intervals(state, poses, covered, keys)
         return replace(state, poses=poses)
 
     interpolate_pass.__name__ = "interpolate"

@@ -2,12 +2,21 @@
 
 (a) **Contact key poses**: for each artist contact (``time``, ``finger``, target), the hand pose
 whose ``*_tip`` joint reaches the target (within ``tip_tolerance``, 1 mm), that stays close to
-the hand poses observed in the object's state at that time (seeded from the nearest observed
-pose, penalised for moving away from it) and whose surface does not enter the object's mesh
-(the artist's mesh from the asset, posed at that time). The paper runs belief propagation on
-the hand graph; here a Levenberg-Marquardt solve on the 26 DOFs does the same job
-(:func:`geometry.solve_pose`). An unreachable contact is an error, or with
-``allow_unreachable`` a warning keeping the best pose.
+the hand poses observed in the object's state at that time and whose skin does not enter the
+object's mesh (the artist's mesh from the asset, posed at that time). The paper runs belief
+propagation on the hand graph; here Levenberg-Marquardt solves on the 26 DOFs do the same job
+(:func:`geometry.solve_pose`), built to be deterministic and well conditioned (the same pose,
+within float noise, for the same animation written to glTF, USD or FBX):
+
+* one warm start (also the prior): the observed poses blended by how near their tip lies to the
+  target (:func:`warm_start`, continuous in the target: no jump when two swap order);
+* in this pass, in the demonstrator's anatomy, tip and prior only (smooth); on the output rig
+  (retarget pass) two stages: tip + pad flat against the surface normal at the target + prior
+  without the object (lifts a finger that crosses a thin part back to the target's side), then
+  the same with the skin kept out of the object (its distance linearised with its exact
+  gradient). A press following another with the same finger also starts from that one's pose.
+
+An unreachable contact is an error, or with ``allow_unreachable`` a warning keeping the best pose.
 
 (b) **Transition key frames**: each object transition of the animation is matched with the
 package's transition between the same states; the observed hand interval is placed around the
@@ -19,12 +28,14 @@ The end key of a segment is the pose the blend pass steers to (equation (3)'s Th
 pose of the next segment when no contact key lies in between, else the replay's own end pose.
 
 Options (defaults): ``tip_tolerance`` 0.001 m, ``clearance`` 0.0002 m, ``min_stretch`` 0.25,
-``max_stretch`` 4.0, ``allow_unreachable`` False.
+``max_stretch`` 4.0, ``allow_unreachable`` False, ``max_wrist_move`` 0.06 m, ``smooth_replay`` 1
+(passes of a [1, 2, 1] / 4 filter over the observed transition: tracking jitter is not replayed).
 """
 from __future__ import annotations
 
 import numpy as np
 
+from hoconv import so3
 from hoconv.errors import InputError
 from hoconv.hand import JOINT_INDEX
 
@@ -32,7 +43,7 @@ from . import geometry as geo
 from .state import Key, Segment, SynthState, replace
 
 DEFAULTS = {"tip_tolerance": 0.001, "clearance": 0.0002, "min_stretch": 0.25, "max_stretch": 4.0,
-            "allow_unreachable": False, "max_wrist_move": 0.06}
+            "allow_unreachable": False, "max_wrist_move": 0.06, "smooth_replay": 1}
 
 
 def state_prior(package, state: str | None):
@@ -71,6 +82,44 @@ def _nearest_state(track, frame: int):
     return track.state_names[s[known[np.argmin(np.abs(known - frame))]]]
 
 
+def warm_start(package, state_name, contact, ref, sigma: float = 0.005, k: int = 8) -> np.ndarray:
+    """The contact solve's unique starting pose (and prior): the observed pose of the state whose
+    ``*_tip`` lies nearest the target, blended with the others by the weights
+    ``exp(-(d^2 - d_min^2) / sigma^2)`` (``d`` their tips' distances to the target): as sharp as
+    the nearest pose when one is clearly nearest, and varying continuously with the target (no
+    jump when two observed poses swap order, as float-level changes of the input can make them)."""
+    ang, wr, jn = state_prior(package, state_name)
+    tip = JOINT_INDEX[f"{contact.finger}_tip"]
+    d = np.linalg.norm(jn[:, tip] - contact.target_obj, axis=1)
+    sel = np.argsort(d, kind="stable")[:k]
+    w = np.exp(-(d[sel] ** 2 - d[sel[0]] ** 2) / sigma ** 2)
+    w = w / w.sum()
+    q = so3.from_matrix(wr[sel][:, :3, :3])
+    q = q * np.where(np.sum(q * q[:1], axis=1) < 0, -1.0, 1.0)[:, None]
+    qm = so3.normalize((w[:, None] * q).sum(0))
+    wrist = np.eye(4)
+    wrist[:3, :3] = so3.to_matrix(qm)
+    wrist[:3, 3] = (w[:, None] * wr[sel][:, :3, 3]).sum(0)
+    return geo.make_pose(wrist, (w[:, None] * ang[sel]).sum(0), ref)
+
+
+def _segment_pose(seg, t) -> np.ndarray:
+    return np.array([np.interp(t, seg.times, seg.poses[:, d]) for d in range(seg.poses.shape[1])])
+
+
+def smooth_replay(poses, passes: int) -> np.ndarray:
+    """Observed poses (M, 26) low-passed along time by ``passes`` passes of the binomial filter
+    [1, 2, 1] / 4 (ends replicated): the tracker's frame-to-frame jitter would otherwise be
+    replayed as pops."""
+    out = np.asarray(poses, dtype=np.float64)
+    for _ in range(max(0, passes)):
+        if len(out) < 3:
+            break
+        p = np.concatenate([out[:1], out, out[-1:]])
+        out = 0.25 * p[:-2] + 0.5 * p[1:-1] + 0.25 * p[2:]
+    return out
+
+
 def place_segments(state: SynthState, opts: dict) -> list[Segment]:
     pkg, track = state.package, state.track
     t0, t1 = float(track.times[0]), float(track.times[-1])
@@ -98,6 +147,7 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
         placed = tr.midpoint + s * rel[sel]
         poses = geo.make_pose(a[f"transition/{k}/wrist"][sel], a[f"transition/{k}/angles"][sel], state.ref)
         poses[:, 3:6] = geo.continuous_rotvec(poses[:, 3:6])
+        poses = smooth_replay(poses, int(opts.get("smooth_replay", 0) or 0))
         inside = (placed >= t0 - 1e-9) & (placed <= t1 + 1e-9)
         if inside.sum() < 2:
             warnings.append(f"transition {tr.src} -> {tr.dst} at {tr.midpoint:.2f} s: its hand interval lies outside the animation")
@@ -123,27 +173,39 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
 
 
 def solve_contact(state: SynthState, hand, contact, seeds, opts, surface, sdf, prior_pose=None):
-    """Best pose (26,) for ``contact`` from several seed poses; (pose, info)."""
+    """Best pose (26,) for ``contact`` from several seed poses; (pose, info).
+
+    On a rig with a skin each seed is solved in two stages: (1) a smooth problem without the
+    object (tip on the target, the finger pad turned flat against the surface normal there, close
+    to the seed), which lifts a finger that crosses a thin part back to the target's side, then
+    (2) the same with the skin kept out of the object. A skeleton-only hand (the demonstrator)
+    has no pad normal and goes straight to stage (2); if that misses the target, a stage with the
+    tip given priority follows."""
     tip = JOINT_INDEX[f"{contact.finger}_tip"]
     part_tf = state.track.part_tf[contact.frame] if sdf is not None else None
+    normals = None
+    if sdf is not None and len(hand.vertices) and np.any(hand.tip_normals):
+        normals = {tip: geo.surface_normal(sdf, contact.target_obj, part_tf)}
     best = None
     for seed in seeds[:2]:
-        # stage A: reach without entering the object; stage B (only if A misses the target):
-        # from there with the tip given priority (10x the intersection weight)
-        x, info = geo.solve_pose(hand, seed, state.ref, tips={tip: contact.target_obj},
-                                 prior=seed if prior_pose is None else prior_pose, sdf=sdf, part_tf=part_tf,
-                                 surface=surface, clearance=opts["clearance"], exclude_from_pen=(tip,),
-                                 iters=opts.get("iterations", 15))
+        prior = seed if prior_pose is None else prior_pose
+        x = seed
+        if normals is not None:
+            x, _ = geo.solve_pose(hand, seed, state.ref, tips={tip: contact.target_obj}, prior=prior,
+                                  normals=normals, iters=opts.get("iterations", 15))
+        x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=prior, sdf=sdf,
+                                 part_tf=part_tf, surface=surface, clearance=opts["clearance"],
+                                 exclude_from_pen=(tip,), normals=normals, iters=opts.get("iterations", 15))
         if info["tip_error"] > opts["tip_tolerance"] * 0.5:
-            x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj},
-                                     prior=seed if prior_pose is None else prior_pose, sdf=sdf, part_tf=part_tf,
-                                     surface=surface, clearance=opts["clearance"], exclude_from_pen=(tip,),
-                                     iters=10, tip_weight=3000.0)
+            x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=prior, sdf=sdf,
+                                     part_tf=part_tf, surface=surface, clearance=opts["clearance"],
+                                     exclude_from_pen=(tip,), normals=normals, iters=10, tip_weight=3000.0)
         info["wrist_move"] = float(np.linalg.norm(x[:3] - seed[:3]))
-        score = max(info["tip_error"] - opts["tip_tolerance"], 0.0) * 1e3 + info["penetration"] * 1e2 + info["cost"] * 1e-6
-        if best is None or score < best[2]:
+        score = max(info["tip_error"] - opts["tip_tolerance"] * 0.5, 0.0) * 1e3 + info["penetration"] * 1e2 \
+            + info["cost"] * 1e-6
+        if best is None or score < best[2] - 1e-9:
             best = (x, info, score)
-        if info["tip_error"] <= opts["tip_tolerance"] * 0.5 and info["penetration"] <= 0.002:
+        if info["tip_error"] <= opts["tip_tolerance"] * 0.5 and info["penetration"] <= 0.0005:
             break
     return best[0], best[1]
 
@@ -176,16 +238,13 @@ def keyposes(**options):
         surface = geo.HandSurface(state.hand)
         for c in track.contacts:
             st = _nearest_state(track, c.frame)
-            ang, wr, jn = state_prior(pkg, st)
-            tip = JOINT_INDEX[f"{c.finger}_tip"]
-            d = np.linalg.norm(jn[:, tip] - c.target_obj, axis=1)
-            order = np.argsort(d, kind="stable")[:2]
-            seeds = [geo.make_pose(wr[i], ang[i], state.ref) for i in order]
+            seeds = [warm_start(pkg, st, c, state.ref)]
             for g in segs:
                 if g.start <= c.time <= g.end:
-                    j = int(np.argmin(np.abs(g.times - c.time)))
-                    seeds.insert(0, g.poses[j].copy())
-            x, info = solve_contact(state, state.hand, c, seeds, opts, surface, sdf)
+                    seeds.insert(0, _segment_pose(g, c.time))
+            # in the demonstrator's anatomy the smooth part only (tip on the target, close to the
+            # observed poses): the skin is kept out of the object on the output rig (retarget pass)
+            x, info = solve_contact(state, state.hand, c, seeds[:1], opts, surface, None)
             # the wrist's excursion is checked here (anatomy-independent); the tip error after
             # retargeting, on the output hand
             check_reach(c, {"tip_error": 0.0, "wrist_move": info["wrist_move"]}, opts, warnings,

@@ -45,9 +45,10 @@ def sparc(speed, fs: float, padlevel: int = 4, fc: float = 10.0, amp_th: float =
 
 
 class Penetration:
-    """Per-frame maximum depth of the rig's skin inside the object's meshes."""
+    """Per-frame maximum depth of the rig's skin inside the object's meshes (``stride`` > 1: of
+    every stride-th vertex of each joint's group, a quicker estimate)."""
 
-    def __init__(self, rig, sdf):
+    def __init__(self, rig, sdf, stride: int = 1, cluster: int = 96):
         self.rig, self.sdf = rig, sdf
         w = np.asarray(rig.skin_weights)
         j = np.asarray(rig.skin_joints)
@@ -57,14 +58,21 @@ class Penetration:
         rw = rig.rest_world()
         self.groups = []
         for k in range(26):
-            idx = np.flatnonzero(self.dom == k)
+            idx = np.flatnonzero(self.dom == k)[::max(1, int(stride))]
             if not len(idx):
                 continue
             local = rest[idx] @ self.ibind[k][:3, :3].T + self.ibind[k][:3, 3]
-            c = local.mean(0)
-            r = float(np.max(np.linalg.norm(local - c, axis=1))) + 0.015  # LBS slack
-            self.groups.append((k, idx, c, r))
+            # clusters of ~cluster vertices along the group's longest axis: tighter spheres
+            # (fewer vertices skinned per frame), same test
+            axis = np.linalg.svd(local - local.mean(0), full_matrices=False)[2][0] if len(idx) > 2 else np.eye(3)[0]
+            order = np.argsort(local @ axis, kind="stable")
+            for part in np.array_split(order, max(1, int(np.ceil(len(idx) / cluster)))):
+                loc = local[part]
+                c = loc.mean(0)
+                r = float(np.max(np.linalg.norm(loc - c, axis=1))) + 0.015  # LBS slack
+                self.groups.append((k, idx[part], c, r))
         del rw
+        self._entries = None
 
     def per_frame(self, jw_obj, part_tf) -> np.ndarray:
         """(T,) max depth (m, >= 0) for joint transforms in the object's frame (T, 26, 4, 4)."""
@@ -84,21 +92,43 @@ class Penetration:
         near = dc.reshape(T, len(gj)) < gr[None]
         inv = np.linalg.inv(part_tf)  # (T, P, 4, 4)
         K = len(self.sdf.scenes)
+        if self._entries is None:
+            # linear blend skinning as one product per joint: vertex v = sum_k w_k M_(j_k) ibind v;
+            # the pre-weighted joint-space coordinates of every (vertex, influence) entry are constant
+            vert_group = np.full(len(V) + 1, -1)
+            for g, (_k, idx, _c, _r) in enumerate(self.groups):
+                vert_group[idx] = g
+            ent_v = np.repeat(np.arange(len(V)), J.shape[1])
+            ent_j, ent_w = J.reshape(-1), W.reshape(-1)
+            keep = ent_w > 0
+            ent_v, ent_j, ent_w = ent_v[keep], ent_j[keep], ent_w[keep]
+            Vh = np.concatenate([V, np.ones((len(V), 1))], axis=1)
+            ent_a = np.einsum("eij,ej->ei", self.ibind[ent_j], Vh[ent_v]) * ent_w[:, None]  # (E, 4)
+            per_joint = [(j, ent_v[ent_j == j], ent_a[ent_j == j]) for j in range(26) if np.any(ent_j == j)]
+            self._entries = (vert_group, per_joint)
+        vert_group, per_joint = self._entries
         locs, fids = [[] for _ in range(K)], [[] for _ in range(K)]
-        for t in np.flatnonzero(near.any(axis=1)):
-            idx = np.concatenate([self.groups[g][1] for g in np.flatnonzero(near[t])])
-            m = (jw_obj[t] @ self.ibind)[:, :3, :]
-            p = np.zeros((len(idx), 3))
-            for k in range(J.shape[1]):
-                mk = m[J[idx, k]]
-                p += W[idx, k, None] * (np.einsum("vij,vj->vi", mk[..., :3], V[idx]) + mk[..., 3])
+        rows = np.flatnonzero(near.any(axis=1))
+        for a in range(0, len(rows), 32):
+            fr = rows[a:a + 32]
+            nf = np.concatenate([near[fr], np.zeros((len(fr), 1), bool)], axis=1)  # group -1 -> never
+            vm = nf.any(axis=0)[vert_group[:-1]]
+            vsel = np.flatnonzero(vm)
+            slot = np.full(len(V), -1)
+            slot[vsel] = np.arange(len(vsel))
+            p = np.zeros((len(fr), 3, len(vsel)))
+            for j, ev, ea in per_joint:
+                m = vm[ev]
+                if m.any():
+                    p[:, :, slot[ev[m]]] += jw_obj[fr, j, :3, :] @ ea[m].T
+            use = nf[:, vert_group[vsel]]  # (F, n): the vertex's group is near in that frame
             for k in range(K):
-                loc = p @ inv[t, k, :3, :3].T + inv[t, k, :3, 3]
+                loc = np.swapaxes(inv[fr, k, :3, :3] @ p, 1, 2) + inv[fr, k, None, :3, 3]  # (F, n, 3)
                 lo, hi = self.sdf.bounds[k]
-                sel = np.all((loc > lo - 0.002) & (loc < hi + 0.002), axis=1)
+                sel = use & np.all((loc > lo - 0.002) & (loc < hi + 0.002), axis=2)
                 if sel.any():
                     locs[k].append(loc[sel])
-                    fids[k].append(np.full(int(sel.sum()), t))
+                    fids[k].append(np.broadcast_to(fr[:, None], sel.shape)[sel])
         for k in range(K):
             if locs[k]:
                 q = np.concatenate(locs[k]).astype(np.float32)

@@ -9,9 +9,13 @@ For every hand pose the synthesis holds (key frames, observed transition replays
    fingers' roots (weighted Kabsch);
 3. map into the rig's degrees of freedom and limits: per finger, Gauss-Newton on the rig's 4
    angles (batched over poses) towards the adapted joint positions, the tip weighted most;
-4. contact key frames are then solved again on the rig itself (tip on the target within 1 mm,
-   no skin vertex inside the object), and every other key pose is pushed out of the object if the
-   rig's skin enters it; a segment's replay gets the corrections of its end keys blended linearly.
+4. contact key frames are then solved again on the rig itself (:func:`keyposes.solve_contact`:
+   tip on the target within 1 mm, finger pad flat on the surface, no skin vertex inside the object;
+   started from the retargeted pose and, for a press following one with the same finger, from that
+   one's solution; always pulled towards the retargeted pose), and every other key pose is pushed
+   out of the object if the rig's skin enters it; a segment's replay gets the corrections of its
+   end keys blended linearly. A rig without a skin (the demonstrator's skeleton) has no surface to
+   keep out: tip and prior only.
 
 ``hand="left"`` (or a left rig): the poses are retargeted to the right version of the rig and
 mirrored in the object's frame across the vertical plane (x = 0 or z = 0 of the object) that maps
@@ -216,6 +220,7 @@ def _refine(state: SynthState, opts) -> SynthState:
     keys = list(state.keys)
     corrections = {}
     n_dep = 0
+    prev = None
     for i, k in enumerate(keys):
         f = track.frame_at(k.time)
         x = k.pose
@@ -223,7 +228,15 @@ def _refine(state: SynthState, opts) -> SynthState:
             x, _push = geo.palm_push(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"])
         if k.kind == "contact":
             c = next(c for c in track.contacts if abs(c.time - k.time) < 1e-9 and c.finger == k.info["finger"])
-            x, info = solve_contact(state, rig, c, [x], opts, surface, sdf)
+            seeds = [x]
+            if prev is not None and prev[0].info.get("finger") == c.finger and prev[0].info.get("state") == k.info.get("state"):
+                # the previous contact's solution with the same finger: successive presses stay alike
+                seeds.insert(0, prev[1])
+            # started from either, always pulled towards this key's own (retargeted) pose
+            # (a skeleton without a skin has no surface to keep out of the object: tip and prior only)
+            x, info = solve_contact(state, rig, c, seeds, opts, surface, sdf if len(rig.vertices) else None,
+                                    prior_pose=x)
+            prev = (k, x)
             x = geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], keep=(c.finger,))
             info["wrist_move"] = 0.0  # checked by the keyposes pass
             check_reach(c, info, opts, warnings, state.options.get("_path"))

@@ -1,0 +1,205 @@
+"""Synthesis quality on tiny scenes (issue 5): contact key poses keep the skin out of the object
+and are stable under float-level changes of the input, the dense track is cleared between key
+frames without a pop, the fast kinematics / penetration / distance gradient agree with the plain
+definitions."""
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from hoconv import load_rig
+from hoconv.hand import FINGERS, JOINT_INDEX, forward_kinematics
+from hoconv_plugins.synthesis import geometry as geo
+from hoconv_plugins.synthesis.keyposes import solve_contact, warm_start
+from hoconv_plugins.synthesis.metrics import Penetration
+
+
+@pytest.fixture(scope="module")
+def rig():
+    return load_rig("adult_right")
+
+
+def _slab_under_pad(rig, finger="index", thickness=0.008, sink=0.003, size=0.05):
+    """A thin box under the rest-pose pad of ``finger``, its outward normal against the pad normal
+    and its top face ``sink`` behind the tip (the rest pose's finger is inside it); the target on
+    that face at the tip."""
+    import trimesh
+
+    tip = JOINT_INDEX[f"{finger}_tip"]
+    jw = geo.joint_world(rig, np.zeros((1, 26)), np.eye(3))[0]
+    p = jw[tip, :3, 3]
+    n_pad = jw[tip, :3, :3] @ (rig.inverse_binds()[tip][:3, :3] @ rig.tip_normals[FINGERS.index(finger)])
+    n_pad /= np.linalg.norm(n_pad)
+    up = -n_pad  # the surface's outward normal
+    a = np.cross(up, [1.0, 0, 0]) if abs(up[0]) < 0.9 else np.cross(up, [0, 0, 1.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(up, a)
+    R = np.stack([a, up, b], axis=1)  # box y along the normal
+    top = p + up * sink  # the tip (and the pad around it) ``sink`` inside
+    centre = top - up * thickness / 2
+    box = trimesh.creation.box(extents=(size, thickness, size))
+    v = np.asarray(box.vertices) @ R.T + centre
+    target = top.copy()
+    return geo.ObjectSDF([("slab", v, np.asarray(box.faces))]), target, tip
+
+
+def _state(sdf):
+    return SimpleNamespace(track=SimpleNamespace(part_tf=np.eye(4)[None, None]), ref=np.eye(3))
+
+
+def _skin_depth(rig, sdf, pose):
+    jw = geo.joint_world(rig, np.asarray(pose)[None], np.eye(3))
+    return float(Penetration(rig, sdf).per_frame(jw, np.eye(4)[None, None])[0])
+
+
+def test_contact_key_pose_lifts_a_finger_out_of_a_thin_part(rig):
+    sdf, target, tip = _slab_under_pad(rig, sink=0.005)
+    seed = np.zeros(26)
+    assert _skin_depth(rig, sdf, seed) > 0.0035  # the seed's finger lies past the slab's mid-plane
+    c = SimpleNamespace(finger="index", frame=0, target_obj=target)
+    opts = {"tip_tolerance": 0.001, "clearance": 0.0002}
+    x, info = solve_contact(_state(sdf), rig, c, [seed], opts, geo.HandSurface(rig), sdf)
+    jw = geo.joint_world(rig, x[None], np.eye(3))[0]
+    assert np.linalg.norm(jw[tip, :3, 3] - target) < 0.001
+    assert _skin_depth(rig, sdf, x) < 0.001  # every skin vertex, the pad included
+
+
+def test_contact_key_pose_is_stable_under_float_level_changes(rig):
+    sdf, target, tip = _slab_under_pad(rig, sink=0.001)
+    opts = {"tip_tolerance": 0.001, "clearance": 0.0002}
+    surface = geo.HandSurface(rig)
+    out = []
+    for eps in (0.0, 3e-9, -2e-9):
+        c = SimpleNamespace(finger="index", frame=0, target_obj=target + eps)
+        x, _ = solve_contact(_state(sdf), rig, c, [np.zeros(26) + eps], opts, surface, sdf)
+        out.append(geo.joint_world(rig, x[None], np.eye(3))[0, :, :3, 3])
+    for o in out[1:]:
+        assert np.abs(o - out[0]).max() < 1e-5  # 0.01 mm
+
+
+def test_warm_start_varies_continuously_when_observed_poses_swap_order():
+    rng = np.random.default_rng(5)
+    N = 6
+    wr = np.repeat(np.eye(4)[None], N, 0)
+    wr[:, :3, 3] = rng.normal(scale=0.01, size=(N, 3))
+    ang = rng.normal(scale=0.2, size=(N, 20))
+    jn = np.zeros((N, 26, 3))
+    tip = JOINT_INDEX["index_tip"]
+    jn[:, tip] = [[0.0, 0, 0], [0.02, 0, 0], [-0.02, 0, 0], [0, 0.03, 0], [0, -0.04, 0], [0, 0, 0.05]]
+    pkg = SimpleNamespace(states=[{"name": "s"}], arrays={"prior/s/angles": ang, "prior/s/wrist": wr,
+                                                          "prior/s/joints": jn}, path=None)
+    # targets either side of the point where observed poses 1 and 2 are equally near
+    a = warm_start(pkg, "s", SimpleNamespace(finger="index", target_obj=np.array([1e-9, 0.0, 0.0])), np.eye(3))
+    b = warm_start(pkg, "s", SimpleNamespace(finger="index", target_obj=np.array([-1e-9, 0.0, 0.0])), np.eye(3))
+    assert np.abs(a - b).max() < 1e-6
+    # and a target on an observed tip (nearer than every other) leans towards that pose
+    c = warm_start(pkg, "s", SimpleNamespace(finger="index", target_obj=jn[3, tip]), np.eye(3))
+    assert np.abs(c[6:] - ang[3]).max() < np.abs(c[6:] - ang[0]).max()
+
+
+def test_fast_kinematics_matches_forward_kinematics(rig):
+    rng = np.random.default_rng(1)
+    P = rng.normal(size=(40, 26)) * 0.5
+    ref = geo.rotvec_to_matrix(np.array([0.3, -0.2, 0.1]))
+    want = forward_kinematics(geo.wrist_matrix(P, ref), rig.local_rotations(P[:, 6:]), rig.rest_translations)
+    np.testing.assert_allclose(geo.joint_world(rig, P, ref), want, atol=1e-12)
+
+
+def test_penetration_per_frame_is_the_deepest_skin_vertex(rig):
+    import trimesh
+    box = trimesh.creation.box(extents=(0.2, 0.02, 0.2))
+    box.apply_translation((0.0, -0.02, -0.1))
+    sdf = geo.ObjectSDF([("box", np.asarray(box.vertices), np.asarray(box.faces))])
+    rng = np.random.default_rng(2)
+    P = np.zeros((5, 26))
+    P[:, 6:] = rng.uniform(-0.2, 0.6, size=(5, 20))
+    P[:, 1] = np.linspace(-0.01, 0.03, 5)
+    jw = geo.joint_world(rig, P, np.eye(3))
+    tf = np.repeat(np.eye(4)[None, None], 5, 0)
+    got = Penetration(rig, sdf).per_frame(jw, tf)
+    want = [max(0.0, -float(sdf.sd(rig.skin(jw[t]), tf[t]).min())) for t in range(5)]
+    np.testing.assert_allclose(got, want, atol=1e-6)
+    assert max(want) > 0.001
+
+
+def test_distance_gradient_matches_finite_differences():
+    import trimesh
+    box = trimesh.creation.box(extents=(0.1, 0.02, 0.06))
+    sdf = geo.ObjectSDF([("box", np.asarray(box.vertices), np.asarray(box.faces))])
+    pts = np.array([[0.0, 0.013, 0.0], [0.02, -0.004, 0.01], [0.07, 0.02, 0.0], [-0.01, 0.0, 0.025]])
+    tf = np.eye(4)[None]
+    d, g = sdf.sd_grad(pts, tf, margin=0.05)
+    np.testing.assert_allclose(d, sdf.sd(pts, tf), atol=1e-6)
+    h = 1e-4
+    fd = np.stack([(sdf.sd(pts + h * e, tf) - sdf.sd(pts - h * e, tf)) / (2 * h) for e in np.eye(3)], axis=1)
+    np.testing.assert_allclose(g, fd, atol=2e-2)
+
+
+def test_clearing_a_frozen_hand_that_a_part_moves_into_has_no_pop(rig):
+    """A (thick) box rises into a frozen hand between two key frames and goes back: the dense
+    track is cleared (much less depth) and the key frames and the steps next to them are left
+    alone."""
+    import trimesh
+    box = trimesh.creation.box(extents=(0.2, 0.06, 0.2))
+    sdf = geo.ObjectSDF([("box", np.asarray(box.vertices), np.asarray(box.faces))])
+    pose = np.zeros(26)
+    pose[6:] = 0.3
+    T = 31
+    poses = np.repeat(pose[None], T, 0)
+    # the box rises under the hand and goes back (largest at the middle)
+    jw = geo.joint_world(rig, pose[None], np.eye(3))
+    low = float(rig.skin(jw[0])[:, 1].min())
+    lift = low - 0.03 + 0.005 * np.sin(np.linspace(0, np.pi, T))  # the top face up to 5 mm into the hand
+    tf = np.repeat(np.eye(4)[None, None], T, 0)
+    tf[:, 0, 1, 3] = lift
+    pen = Penetration(rig, sdf, stride=4)
+    full = Penetration(rig, sdf)
+    before = full.per_frame(geo.joint_world(rig, poses, np.eye(3)), tf)
+    assert before.max() > 0.003
+    out = geo.clear_interval(rig, poses, np.eye(3), sdf, tf, 0, T - 1, penetration=pen)
+    after = full.per_frame(geo.joint_world(rig, out, np.eye(3)), tf)
+    assert after.max() < 0.5 * before.max() and after.sum() < 0.5 * before.sum()
+    np.testing.assert_array_equal(out[[0, -1]], poses[[0, -1]])
+    steps = np.abs(np.diff(out, axis=0)).max(axis=1)
+    # eased in and out at the key frames (sin^2: the first step is a fraction of the largest one)
+    assert steps[0] < 0.3 * steps.max() and steps[-1] < 0.3 * steps.max()
+    assert steps.max() < 0.2
+
+
+def test_blend_has_no_jump_at_its_key_frames():
+    """Equation (3) spreads the gap to the next transition over the increments: at the segment's
+    key frames the step is no larger than the replay's own plus the spread share."""
+    from hoconv_plugins.synthesis.blend import blend
+    from hoconv_plugins.synthesis.state import Segment, SynthState
+
+    times = np.linspace(0.0, 1.0, 31)
+    replay = np.zeros((31, 26))
+    replay[:, 6:] = 0.4 * np.sin(np.pi * times)[:, None]
+    theta1 = np.full(26, 0.5)
+    seg = Segment(0.0, 1.0, times, replay, theta1)
+    tr = SimpleNamespace(times=times)
+    st = SynthState(track=tr, package=None, rig=None, demonstrator=None, hand=None, ref=np.eye(3), options={},
+                    segments=(seg,), poses=np.zeros((31, 26)))
+    out = blend(alpha=10.0)(st).poses
+    own = np.abs(np.diff(replay, axis=0)).max()
+    share = np.abs(replay[-1] - theta1).max() * 10.0 / (1 + 30 * 10.0)
+    steps = np.abs(np.diff(out, axis=0)).max(axis=1)
+    assert steps[0] <= own + share + 1e-12 and steps[-1] <= own + share + 1e-12
+    np.testing.assert_allclose(out[0], replay[0])
+
+
+def test_thin_part_detection(rig):
+    """Points across a thin slab disagree on the way out (both faces pull); a shallow entry into a
+    thick box agrees."""
+    import trimesh
+    surface = geo.HandSurface(rig)
+    P = surface.points(geo.joint_world(rig, np.zeros((1, 26)), np.eye(3)))[0]
+    c = P.mean(axis=0)
+    for extents, centre, thin in [((0.3, 0.004, 0.3), c, True),
+                                  ((0.3, 0.2, 0.3), c - np.array([0.0, 0.1 - 0.002, 0.0]) + [0, P[:, 1].min() - c[1], 0], False)]:
+        box = trimesh.creation.box(extents=extents)
+        box.apply_translation(centre)
+        sdf = geo.ObjectSDF([("box", np.asarray(box.vertices), np.asarray(box.faces))])
+        assert geo.through_thin_part(rig, np.zeros(26), np.eye(3), sdf, np.eye(4)[None], surface, 0.0005) is thin

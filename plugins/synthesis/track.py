@@ -31,8 +31,11 @@ from hoconv import so3
 from hoconv.errors import InputError, PackageError, UsageError
 from hoconv.hand import FINGERS
 
-MOVING_SPEED = 0.03      # m/s: a rigid object faster than this is "moving"
-MOVING_ANGULAR = 0.35    # rad/s
+# An artist's animation is clean: a resting object's keys do not move at all, so "moving" starts
+# where the object leaves rest (the knee the training's motion_segment places the package's
+# transitions at), not once an ease-in has built up speed (0.03 m/s put it 1.5-2 frames late).
+MOVING_SPEED = 0.002     # m/s: a rigid object faster than this is "moving"
+MOVING_ANGULAR = 0.02    # rad/s
 REST_HEIGHT = 0.01       # m: a still object higher than its lowest height is held in the air
 MIN_STATE_FRAMES = 3     # shorter motion runs are merged into their neighbours
 

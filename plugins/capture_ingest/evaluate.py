@@ -2,9 +2,14 @@
 
 Figures (DESIGN.md section 9): tracking error (mean 3D joint error over frames, the worst
 frame's mean), object pose error (mm of the object origin, degrees), transition midpoint error
-(frames; every ground-truth transition matched by from/to and time, spurious ones counted), hand
-interval offset error (frames: the same interval detector run on the ground-truth finger angles
-around the ground-truth midpoints, intervals matched by start).
+(frames; every ground-truth transition matched by from/to and time, spurious ones counted),
+hand interval offset error (frames: the training's interval definition,
+:func:`intervals.transition_intervals`, run on the ground-truth finger angles around every
+ground-truth midpoint; truth and trained intervals of a matched transition paired one-to-one by
+overlap, a truth interval left over against its nearest trained one; the offsets are relative to
+each side's own midpoint, so a midpoint error counts too; unpaired truth intervals are counted as
+missed, unpaired trained ones as spurious), and the error of the span synthesis places (first
+start .. last end).
 """
 from __future__ import annotations
 
@@ -37,6 +42,25 @@ def gt_transitions(gt: dict, meta: dict) -> list[dict]:
                 mid = t - 1 + (0.5 - sig[t - 1]) / (sig[t] - sig[t - 1])
         out.append({"from": a, "to": b, "midpoint": float(mid)})
     return out
+
+
+def match_intervals(truth: list[dict], est: list[dict]) -> list[tuple[dict, dict]]:
+    """One-to-one pairs (truth, estimate) of hand intervals ({start, end} s relative to their
+    transition's midpoint), greedily by largest overlap (intersection over union > 0)."""
+    cand = []
+    for i, h in enumerate(truth):
+        for j, e in enumerate(est):
+            inter = min(h["end"], e["end"]) - max(h["start"], e["start"])
+            union = max(h["end"], e["end"]) - min(h["start"], e["start"])
+            if inter > 0 and union > 0:
+                cand.append((-inter / union, i, j))
+    used_i, used_j, out = set(), set(), []
+    for _, i, j in sorted(cand):
+        if i not in used_i and j not in used_j:
+            used_i.add(i)
+            used_j.add(j)
+            out.append((i, j))
+    return [(truth[i], est[j]) for i, j in sorted(out)]
 
 
 def evaluate(capture_dir, package_file) -> dict:
@@ -77,20 +101,26 @@ def evaluate(capture_dir, package_file) -> dict:
         if best is not None:
             used.add(best)
             matches.append((k, best, est[best]["midpoint"] - t["midpoint"]))
-    # hand intervals: same detector on the ground-truth angles around the ground-truth midpoints
-    proj, *_ = intervals.pca(gt["hand_angles"][fr])
+    # hand intervals: the training's definition (intervals.transition_intervals) run on the true
+    # finger angles around the true midpoints, for every true transition
     gmid = [float(np.interp(t["midpoint"], fr, np.arange(len(fr)))) for t in gtt]
-    gh = intervals.hand_intervals(proj[:, 0], gmid, fps)
-    off_err, n_gt_int, n_matched = [], 0, 0
+    gh, *_ = intervals.transition_intervals(gt["hand_angles"][fr], gmid, fps, frames=fr)
+    n_gt_int = sum(len(h) for h in gh)
+    off_err, span_err, n_matched, n_est_int = [], [], 0, 0
     for k, j, _ in matches:
-        ests = pkg.transitions[j]["hand_intervals"]
-        n_gt_int += len(gh[k])
-        for h in gh[k]:
-            if not ests:
-                continue
-            e = min(ests, key=lambda e: abs(e["start"] - h["start"]) + abs(e["end"] - h["end"]))
+        ests = pkg.transitions[j].get("hand_intervals") or []
+        n_est_int += len(ests)
+        pairs = match_intervals(gh[k], ests)
+        n_matched += len(pairs)
+        paired = {id(h) for h, _ in pairs}
+        if ests:   # a truth interval no trained one overlaps: its error to the nearest trained one
+            pairs += [(h, min(ests, key=lambda e: abs(e["start"] - h["start"]) + abs(e["end"] - h["end"])))
+                      for h in gh[k] if id(h) not in paired]
+        for h, e in pairs:
             off_err += [abs(e["start"] - h["start"]) * fps, abs(e["end"] - h["end"]) * fps]
-            n_matched += 1
+        if gh[k] and ests:   # the span synthesis places: first start .. last end
+            span_err += [abs(min(e["start"] for e in ests) - min(h["start"] for h in gh[k])) * fps,
+                         abs(max(e["end"] for e in ests) - max(h["end"] for h in gh[k])) * fps]
     mid_err = [abs(m[2]) for m in matches]
     return {
         "capture": root.name, "package": str(package_file), "frames": int(len(fr)),
@@ -106,7 +136,9 @@ def evaluate(capture_dir, package_file) -> dict:
         "midpoint_error_frames_mean": round(float(np.mean(mid_err)), 3) if mid_err else None,
         "midpoint_error_frames_max": round(float(np.max(mid_err)), 3) if mid_err else None,
         "hand_intervals_truth": n_gt_int, "hand_intervals_matched": n_matched,
+        "hand_intervals_spurious": n_est_int - n_matched,
         "interval_offset_error_frames_mean": round(float(np.mean(off_err)), 3) if off_err else None,
         "interval_offset_error_frames_max": round(float(np.max(off_err)), 3) if off_err else None,
+        "interval_span_error_frames_max": round(float(np.max(span_err)), 3) if span_err else None,
         "per_frame_tracking_mm": np.round(per_frame, 2).tolist(),
     }

@@ -1,14 +1,34 @@
 """Stage 5: hand transition intervals (paper section III-C) and the pose prior.
 
-PCA on the tracked finger angles (the wrist's translation and rotation excluded), the projection
-on the first principal component, intervals of rapid change (smoothed speed of the projection
-above a threshold relative to its peak), and for each object transition the intervals around
-its midpoint with start/end in seconds relative to it and their key poses.
+One definition, used by training on the tracked hand and by the evaluation on the simulator's
+ground truth (:func:`transition_intervals`):
+
+* hand state space: the finger angles (the wrist's translation and rotation excluded), reduced
+  by PCA (:func:`pca`) to the leading components that explain ``VARIANCE`` of it (at most
+  ``MAX_COMPONENTS``; the paper plots the first);
+* hand speed: the norm of the time derivative of that projection, Gaussian-smoothed
+  (:func:`hand_speed`);
+* intervals of rapid change (:func:`rapid_intervals`): runs where the speed exceeds ``RAPID`` x
+  its peak over the capture, each widened to where the speed falls below ``EDGE`` x that run's
+  own peak (where the motion starts and ends, the key poses "surrounding" the rapid change), runs
+  that then touch or overlap merged;
+* per object transition (midpoint ``m``): the intervals clipped to ``[m - WINDOW, m + WINDOW]``
+  and to the halfway points to the neighbouring transitions' midpoints (what is left of at least
+  ``MIN_LEN`` frames); start and end in seconds relative to ``m``; key poses: the interval's ends
+  and its fastest frame (offsets in frames within the interval).
 """
 from __future__ import annotations
 
 import numpy as np
 from scipy import ndimage
+
+VARIANCE = 0.9       # PCA: components explaining this fraction of the finger-angle variance
+MAX_COMPONENTS = 3
+SMOOTH = 1.5         # frames, Gaussian sigma before differentiation
+RAPID = 0.2          # a run of rapid change: speed above this fraction of the capture's peak speed
+EDGE = 0.1           # its ends: where the speed falls below this fraction of the run's own peak
+MIN_LEN = 3          # frames
+WINDOW = 1.5         # s: the hand intervals of a transition start / end at most this far from its midpoint
 
 
 def pca(angles: np.ndarray, k: int = 3):
@@ -23,33 +43,78 @@ def pca(angles: np.ndarray, k: int = 3):
     return (X - mu) @ Vt[:k].T, Vt[:k], mu, var[:k]
 
 
-def rapid_intervals(proj: np.ndarray, *, rel: float = 0.2, smooth: float = 1.5, min_len: int = 3, gap: int = 2):
-    """[(start, end)] frame index runs where |d proj / dt| exceeds ``rel`` x its peak."""
-    p = ndimage.gaussian_filter1d(np.asarray(proj, float), smooth) if len(proj) > 3 else np.asarray(proj, float)
-    v = np.abs(np.gradient(p)) if len(p) > 1 else np.zeros(len(p))
-    if not len(v) or v.max() <= 1e-9:
+def n_components(var) -> int:
+    """Leading components explaining ``VARIANCE`` (1..MAX_COMPONENTS)."""
+    c = np.cumsum(np.asarray(var, float))
+    return int(min(MAX_COMPONENTS, len(c), np.searchsorted(c, VARIANCE - 1e-12) + 1)) if len(c) else 1
+
+
+def hand_speed(proj: np.ndarray, smooth: float = SMOOTH) -> np.ndarray:
+    """(T,) speed of the hand in the PCA space (units per frame)."""
+    P = np.asarray(proj, np.float64)
+    if P.ndim == 1:
+        P = P[:, None]
+    if len(P) < 2:
+        return np.zeros(len(P))
+    if len(P) > 3 and smooth > 0:
+        P = ndimage.gaussian_filter1d(P, smooth, axis=0, mode="nearest")
+    return np.linalg.norm(np.gradient(P, axis=0), axis=1)
+
+
+def rapid_intervals(proj: np.ndarray, *, rel: float = RAPID, edge: float = EDGE, smooth: float = SMOOTH,
+                    min_len: int = MIN_LEN):
+    """([(start, end)] inclusive frame index runs of rapid change, speed (T,)); see the module doc."""
+    v = hand_speed(proj, smooth)
+    if not len(v) or v.max() <= 1e-12:
         return [], v
     fast = v > rel * v.max()
+    d = np.diff(np.r_[0, fast.astype(np.int8), 0])
+    cores = list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1) - 1))
     runs = []
-    for t in np.flatnonzero(fast):
-        if runs and t - runs[-1][1] <= gap + 1:
-            runs[-1][1] = int(t)
+    for a, b in cores:
+        low = edge * v[a:b + 1].max()
+        # widen while the speed stays above the run's edge level and keeps falling away from it
+        while a > 0 and v[a - 1] > low and v[a - 1] <= v[a]:
+            a -= 1
+        while b < len(v) - 1 and v[b + 1] > low and v[b + 1] <= v[b]:
+            b += 1
+        if runs and a <= runs[-1][1] + 1:
+            runs[-1][1] = max(runs[-1][1], int(b))
         else:
-            runs.append([int(t), int(t)])
+            runs.append([int(a), int(b)])
     return [(a, b) for a, b in runs if b - a + 1 >= min_len], v
 
 
-def hand_intervals(proj1: np.ndarray, midpoints: list[float], fps: float, *, window: float = 1.5) -> list[list[dict]]:
-    """For each object transition midpoint (frame), the hand intervals within ``window`` s."""
-    runs, speed = rapid_intervals(proj1)
+def hand_intervals(proj: np.ndarray, midpoints: list[float], fps: float, *, window: float = WINDOW,
+                   frames=None) -> list[list[dict]]:
+    """For each object transition midpoint (index into ``proj``, ascending), its hand intervals;
+    ``frames`` (T,): the capture frame number of each row (times are taken from them, so skipped
+    frames count), default ``0..T-1``."""
+    runs, speed = rapid_intervals(proj)
+    T = len(speed)
+    fr = np.arange(T, dtype=np.float64) if frames is None else np.asarray(frames, np.float64)
+    mids = [float(m) for m in midpoints]
     out = []
-    for m in midpoints:
+    for k, m in enumerate(mids):
+        fm = float(np.interp(m, np.arange(T), fr))
+        lo = max(m - window * fps, 0.5 * (mids[k - 1] + m) if k else -np.inf, 0.0)
+        hi = min(m + window * fps, 0.5 * (m + mids[k + 1]) if k + 1 < len(mids) else np.inf, T - 1.0)
         sel = []
         for a, b in runs:
-            if b >= m - window * fps and a <= m + window * fps:
-                peak = a + int(np.argmax(speed[a:b + 1]))
-                sel.append({"start": round((a - m) / fps, 6), "end": round((b - m) / fps, 6),
-                            "start_frame": int(a), "end_frame": int(b),
-                            "key_poses": [0, int(peak - a), int(b - a)]})
+            a2, b2 = max(a, int(np.ceil(lo))), min(b, int(np.floor(hi)))
+            if b2 - a2 + 1 < MIN_LEN:
+                continue
+            peak = a2 + int(np.argmax(speed[a2:b2 + 1]))
+            sel.append({"start": round((fr[a2] - fm) / fps, 6), "end": round((fr[b2] - fm) / fps, 6),
+                        "start_frame": int(a2), "end_frame": int(b2),
+                        "key_poses": sorted({0, int(peak - a2), int(b2 - a2)})})
         out.append(sel)
     return out
+
+
+def transition_intervals(angles: np.ndarray, midpoints: list[float], fps: float, frames=None):
+    """The whole stage on finger angles (T, 20): (intervals per transition, projection (T, 3),
+    components, mean, explained variance); the same call on tracked and on true angles."""
+    proj, comps, mean, var = pca(angles)
+    k = n_components(var)
+    return hand_intervals(proj[:, :k], midpoints, fps, frames=frames), proj, comps, mean, var

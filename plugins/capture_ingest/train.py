@@ -3,7 +3,7 @@
 Stages (each its own module): capture check (:mod:`.capture`), skin model (:mod:`.skin`), hand
 tracking (:mod:`.tracking`), object pose + articulation per frame (:mod:`.geometry`), object
 states from the distance matrix (:mod:`.states`), partial meshes per extreme state by TSDF fusion
-and the final per-frame ICP fit (:mod:`.geometry`), hand transition intervals and the pose prior
+(:mod:`.geometry`), hand transition intervals and the pose prior
 (:mod:`.intervals`), the package (:mod:`hoconv.package`). Never reads ``groundtruth/``.
 Deterministic: the same capture gives the same package bytes.
 """
@@ -87,7 +87,11 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
     # -- stages 2 + 3 (online): hand tracking, object registration and articulation --------------
     tracker = Tracker(hm, cap)
     label_at = {l["frame"]: l for l in labels}
-    x0 = hm.fit_joints(labels[0]["joints_world"])
+    # the labelled key poses: observations at their own frames, and (interpolated between them)
+    # the weak prior for the fingers the depth data does not show
+    key_x = {l["frame"]: hm.fit_joints(l["joints_world"]) for l in labels}
+    tracker.set_key_poses(list(key_x), [v[6:] for v in key_x.values()])
+    x0 = key_x[labels[0]["frame"]]
     F = cap.frames
     T = len(F)
     X = np.zeros((T, 26))
@@ -99,8 +103,12 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
     art = np.zeros(T)
     fit_rmse = np.zeros(T)
     arts = obj.state_articulations
-    grid = _articulation_grid(obj)
-    trees = [cKDTree(g[0]) for g in grid] if grid else []
+    mg = geometry.ModelGrid(obj)
+    floor = _floor(planes, up)
+    props = []                    # (k-d tree of the registered passive props' samples)
+    contact_j = [JOINTS.index(j) for j in ("palm", "thumb_tip", "index_tip", "middle_tip", "ring_tip", "little_tip",
+                                           "thumb_distal", "index_distal", "middle_distal")]
+    w_prev = None
     xs = []
     th = tt = 0.0
     with Progress(T, "train: track hand + object", enabled=progress) as bar:
@@ -112,12 +120,11 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
             tm["read+skin"] = tm.get("read+skin", 0.0) + time.perf_counter() - a
             a = time.perf_counter()
             if i in label_at:
-                x = hm.fit_joints(label_at[i]["joints_world"], xs[-1] if xs else None)
-                if k == 0:  # the first labelled pose is the weak prior for unobserved fingers
-                    tracker.anchor = x[6:].copy()
+                x = key_x[i].copy()
                 obs = tracker.observe(mask, dep, x)
             else:
                 xp = predict(xs[-2:]) if len(xs) >= 2 else xs[-1]
+                tracker.anchor = tracker.anchor_at(i)
                 x, obs = tracker.step(xp, xs[-1], mask, dep)
             xs.append(x)
             X[k] = x
@@ -132,16 +139,30 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
             else:
                 roi = None
             pts, idx = _object_candidates(cap, dep, mask, hm, x, planes, roi)
+            palm = hm.joints(x)[JOINTS.index("palm")]
             if k == 0:
-                sel = _seed_component(pts, hm.joints(x)[JOINTS.index("palm")], obj)
+                view = geometry.View.of(cap, dep)       # the free-space test of the first frame's search
+                sel = _seed_component(pts, palm, obj)
+                props = _register_props(pts[sel], obj, up, view, floor)
+            if props:
+                keep = _off_props(pts, props)
+                pts, idx = pts[keep], idx[keep]
+            if k == 0:
+                sel = _seed_component(pts, palm, obj)
                 if sel.sum() < 30:
                     raise InputError("cannot find the object in the first frame (no non-skin surface near the hand "
                                      "off the background planes)", cap.root)
                 a0 = _rest_value(obj)
                 hyps = [{"poses": np.zeros((T, 4, 4)), "art": np.zeros(T), "rmse": np.zeros(T), "score": 0.0,
-                         "init": P} for P, _ in geometry.initial_pose(pts[sel], obj, up, {arts[0]: a0} if arts else {})]
+                         "scores": np.zeros(T), "init": P}
+                        for P, _ in geometry.initial_pose(pts[sel], obj, up, {arts[0]: a0} if arts else {},
+                                                          view=view, floor=floor, solids=props)]
+            W = hm.wrist_matrix(x)
+            hand = (W, W if w_prev is None else w_prev, hm.joints(x)[contact_j])
+            w_prev = W
             for h in hyps:
-                _track_object(h, k, pts, obj, grid, trees, a0 if k == 0 else None)
+                _track_object(h, k, pts, obj, mg, a0 if k == 0 else None, hand, floor=floor, solids=props)
+            hyps = _prune(hyps, k)
             cand_pts.append(pts)
             obj_idx.append(idx)
             tt += time.perf_counter() - a
@@ -149,6 +170,8 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
     best = min(hyps, key=lambda h: h["score"])
     hyp_scores = [round(h["score"] / T * 1000, 4) for h in hyps]
     poses, art, fit_rmse = best["poses"], best["art"], best["rmse"]
+    if obj.symmetry_axis:         # a surface of revolution: its spin is unobservable, fixed by convention
+        poses = geometry.zero_twist(poses)
     obj_idx = [idx[_near(p, poses[k], obj)] for k, (p, idx) in enumerate(zip(cand_pts, obj_idx))]
     for k, p in enumerate(cand_pts):
         p = p[_near(p, poses[k], obj)]
@@ -168,8 +191,8 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
     D = states.distance_matrix(sub_scans)
     cstd = states.column_std(D)
     if obj.rigid:
-        signal = np.linalg.norm(poses[:, :3, 3] - np.median(poses[: max(3, T // 10), :3, 3], axis=0), axis=1)
-        seg = _rigid_states(signal, frames, cap.fps, D)
+        seg = _rigid_states(poses, frames, cap.fps, D)
+        signal = seg["signal"]
         state_names = ["still", "moving"]
         st_ranges = {}
     else:
@@ -198,32 +221,20 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
         if len(f):
             meshes[sname] = geometry.canonical_glb(v, f)
             state_meshes[si] = v
-    for k in range(T):
-        si = int(seg["labels"][k])
-        if si in state_meshes and len(obj_scans[k]) >= 30 and len(state_meshes[si]) > 100:
-            mv = state_meshes[si]
-            if not hasattr(_fit_cache, str(si)):
-                nrm = _vertex_normals(mv)
-                setattr(_fit_cache, str(si), (cKDTree(mv), nrm))
-            tree, nrm = getattr(_fit_cache, str(si))
-            s = obj_scans[k]
-            s = s[np.linspace(0, len(s) - 1, min(len(s), 800)).astype(int)]
-            dT, rmse, frac = geometry.icp(s, mv, nrm, np.eye(4), tree=tree, iterations=10, max_dist=0.005,
-                                          final_dist=0.003, trim=0.9)
-            poses[k] = poses[k] @ np.linalg.inv(dT)
-    for si in list(state_meshes):
-        if hasattr(_fit_cache, str(si)):
-            delattr(_fit_cache, str(si))
+    # The per-frame poses stay those registered on the declared model (exact geometry, joint with
+    # the articulation): refitting each scan to the partial mesh fused from those same poses only
+    # adds the fusion's own error (measured: phone 2.3 -> 3.1 mm, cup 0.8 -> 1.2 degrees).
+    if obj.symmetry_axis:
+        poses = geometry.zero_twist(poses)
     tm["fusion+fit"] = time.perf_counter() - t
 
     _say(progress, "hand transition intervals (PCA) and pose prior")
     # -- stage 5: hand transition intervals + pose prior --------------------------------------------
     t = time.perf_counter()
     angles = X[:, 6:]
-    proj, comps, mean, var = intervals.pca(angles)
     mids = [tr["midpoint"] for tr in seg["transitions"]]
     mid_idx = [float(np.interp(m, frames, np.arange(T))) for m in mids]
-    hints = intervals.hand_intervals(proj[:, 0], mid_idx, cap.fps)
+    hints, proj, comps, mean, var = intervals.transition_intervals(angles, mid_idx, cap.fps, frames=frames)
     wrists = np.array([hm.wrist_matrix(x) for x in X])
     joints = np.array([hm.joints(x) for x in X])
     inv_poses = np.linalg.inv(poses)
@@ -322,22 +333,6 @@ def _hand_roi(cap, hm, xs, margin=40):
     return max(v0, 0), min(max(v1, 0), cap.height), max(u0, 0), min(max(u1, 0), cap.width)
 
 
-class _FitCache:
-    pass
-
-
-_fit_cache = _FitCache()
-
-
-def _vertex_normals(v):
-    tree = cKDTree(v)
-    _, nn = tree.query(v, k=min(10, len(v)))
-    P = v[nn] - v[nn].mean(1, keepdims=True)
-    C = np.einsum("nki,nkj->nij", P, P)
-    w, V = np.linalg.eigh(C)
-    return V[:, :, 0]
-
-
 def _up(planes, cap) -> np.ndarray:
     """Unit 'up' (table normal, towards the camera) from the largest plane."""
     if not planes:
@@ -347,55 +342,124 @@ def _up(planes, cap) -> np.ndarray:
     return n if n @ cam + d > 0 else -n
 
 
+def _floor(planes, up):
+    """The table plane (n towards the camera, d) or None."""
+    if not planes:
+        return None
+    n, d = planes[0]
+    return (up, float(d if n @ up > 0 else -d))
+
+
+def _register_props(scan, obj, up, view, floor) -> list:
+    """k-d trees (world) of the declared passive props (the pestle's mortar) registered in the first
+    frame's scan, so that their points are never taken for the object; a prop whose best pose the
+    depth image does not support (most of its visible samples unseen, or seen through) is skipped."""
+    out = []
+    for name, pp, pn in (obj.props or []):
+        if len(scan) < 100:
+            break
+        hyp = geometry.initial_pose(scan, obj, up, view=view, model=(pp, pn), floor=floor, max_hypotheses=1)
+        if not hyp:
+            continue
+        P = hyp[0][0]
+        wp, wn = pp @ P[:3, :3].T + P[:3, 3], pn @ P[:3, :3].T
+        front, seen, free = view.classify(wp, wn)
+        if front.sum() and seen.sum() >= 0.15 * front.sum() and free.sum() <= 0.05 * front.sum():
+            out.append((cKDTree(wp), wp, wn))
+    return out
+
+
+def _off_props(pts, props, tol: float = 0.006) -> np.ndarray:
+    keep = np.ones(len(pts), bool)
+    for tree, _, _ in props:
+        d, _ = tree.query(pts, k=1, distance_upper_bound=tol)
+        keep &= ~np.isfinite(d)
+    return keep
+
+
 def _near(pts, pose, obj) -> np.ndarray:
     c = pose[:3, :3] @ obj.rigid_pts.mean(0) + pose[:3, 3]
     return np.linalg.norm(pts - c, axis=1) < obj.radius + 0.02
 
 
-def _track_object(h, k, pts, obj, grid, trees, a_init):
-    """One frame of online object registration for hypothesis ``h``: ICP of the frame's object
-    points onto the declared model at the last articulation value (constant-velocity prediction),
-    then the articulation value by a grid search; accumulates the hypothesis' fit score."""
+def _track_object(h, k, pts, obj, mg, a_init, hand=None, floor=None, solids=()):
+    """One frame of online object registration for hypothesis ``h``.
+
+    Prediction: the last pose, its centre moved with the hand while the hand holds the object (two
+    or more finger tips or the palm within 1.5 cm of its surface); ICP leaves the directions the
+    scan cannot fix (a cup's spin while the hand covers its handle) at the prediction. An object
+    the hand does not hold rests: it may not float above the table (``rest`` of
+    :func:`geometry.track_icp`). Articulation: a global grid search at the predicted pose (a phone display flips
+    open within a few frames), then joint pose + articulation ICP onto the declared model
+    (:func:`geometry.track_icp`). Accumulates the hypothesis' fit score.
+
+    ``hand``: (wrist (4x4), previous wrist, contact points (n, 3) world) of this frame; ``floor``,
+    ``solids``: the table plane and the registered props, which the model may not penetrate."""
     P = h["poses"]
     if k == 0:
         pose, a_prev = h["init"], a_init
     else:
         pose, a_prev = P[k - 1], h["art"][k - 1]
-        if k >= 2:
-            pose = (P[k - 1] @ np.linalg.inv(P[k - 2])) @ P[k - 1]
-    pts = pts[_near(pts, pose, obj)]
-    sub = pts[np.linspace(0, len(pts) - 1, min(len(pts), 400)).astype(int)] if len(pts) else pts
+    moved = None
+    if k and hand is not None and h.get("held"):
+        # the object's centre moves with the hand; its orientation keeps the last frame's (the
+        # scan corrects the observable rotations; the tracked wrist's frame-to-frame jitter
+        # would otherwise leak into the unobservable ones)
+        M = hand[0] @ np.linalg.inv(hand[1])
+        c0 = pose[:3, :3] @ obj.rigid_pts.mean(0) + pose[:3, 3]
+        c1 = M[:3, :3] @ c0 + M[:3, 3]
+        if 0.0005 < np.linalg.norm(c1 - c0) < 0.03:
+            moved = pose.copy()
+            moved[:3, 3] += c1 - c0
+    pts = pts[_near(pts, pose if moved is None else moved, obj)]
+    sub = pts[np.linspace(0, len(pts) - 1, min(len(pts), SUB)).astype(int)] if len(pts) else pts
     score = 0.01
+    if moved is not None and len(sub) >= 30:
+        # a hand-tracking jump must not drag the object: keep the prediction the scan prefers
+        tree = mg.trees[mg.index(a_prev)]
+        fit = [float(np.mean(np.minimum(tree.query(sub @ Q[:3, :3].T + Q[:3, 3], k=1, distance_upper_bound=0.008)[0],
+                                        0.008))) for Q in (np.linalg.inv(pose), np.linalg.inv(moved))]
+        if fit[1] < fit[0]:
+            pose = moved
     if len(sub) >= 30:
-        gi = _grid_index(grid, a_prev)
-        if grid and k:                  # articulation first (at the predicted pose), then ICP on that model
-            gi, _ = _search_articulation(grid, trees, sub, np.linalg.inv(pose))
-        tgt, nrm = (grid[gi][0], grid[gi][1]) if grid else (obj.rigid_pts, obj.rigid_nrm)
-        Tinv, rmse, frac = geometry.icp(sub, tgt, nrm, np.linalg.inv(pose), tree=trees[gi] if grid else None,
-                                        iterations=12, max_dist=0.015, final_dist=0.004, trim=0.85)
+        Tinv = np.linalg.inv(pose)
+        if mg.articulated and k:
+            loc = sub[::2] @ Tinv[:3, :3].T + Tinv[:3, 3]
+            sc = mg.scores(loc)
+            gb, gp = int(np.argmin(sc)), mg.index(a_prev)
+            if sc[gb] < sc[gp] - 1e-4:
+                a_prev = float(mg.values[gb])
+        Tinv, a_prev, rmse, frac = geometry.track_icp(sub, mg, Tinv, a_prev, iterations=12, max_dist=0.015,
+                                                      final_dist=0.004, trim=0.85, min_eig=MIN_EIG,
+                                                      floor=floor, solids=solids,
+                                                      rest=k > 0 and not h.get("held"))
         pose = np.linalg.inv(Tinv)
         h["rmse"][k] = rmse
         loc = sub @ Tinv[:3, :3].T + Tinv[:3, 3]
-        if grid:
-            gi, sc = _search_articulation(grid, trees, sub, Tinv)
-            a_prev = _refine_value(grid, sc, gi)
-            score = float(sc[gi])
-        else:
-            if getattr(obj, "_tree", None) is None:
-                obj._tree = cKDTree(obj.rigid_pts)
-            d, _ = obj._tree.query(loc, k=1, distance_upper_bound=0.008)
-            score = float(np.mean(np.minimum(d, 0.008)))
+        d, _ = mg.trees[mg.index(a_prev)].query(loc, k=1, distance_upper_bound=0.008)
+        score = float(np.mean(np.minimum(d, 0.008)))
     h["score"] += score
+    h["scores"][k] = score
     P[k] = pose
     h["art"][k] = a_prev
+    if hand is not None:
+        inv = np.linalg.inv(pose)
+        d, _ = mg.trees[mg.index(a_prev)].query(hand[2] @ inv[:3, :3].T + inv[:3, 3], k=1)
+        h["held"] = bool((d < 0.015).sum() >= 2)
 
 
-def _search_articulation(grid, trees, pts, Tinv):
-    """(best grid index, scores): mean truncated distance of the points (object frame via Tinv)
-    to the declared model posed at every grid value of the state articulation."""
-    loc = pts @ Tinv[:3, :3].T + Tinv[:3, 3]
-    sc = np.array([np.mean(np.minimum(t.query(loc, k=1, distance_upper_bound=0.008)[0], 0.008)) for t in trees])
-    return int(np.argmin(sc)), sc
+MIN_EIG = 0.02
+SUB = 550             # scan points per frame and hypothesis
+PLANE_TOL = 0.008     # metres, the least distance from a background plane (grows with the depth noise)
+
+
+def _prune(hyps, k, window: int = 15):
+    """Drop hypotheses that clearly explain the recent frames worse than the best one."""
+    if len(hyps) < 2 or k < window:
+        return hyps
+    rec = [float(np.mean(h["scores"][k - window + 1:k + 1])) for h in hyps]
+    b = int(np.argmin([h["score"] for h in hyps]))
+    return [h for j, h in enumerate(hyps) if j == b or not (rec[j] > 1.3 * rec[b] + 5e-4 and h["score"] > hyps[b]["score"])]
 
 
 def _sphere_roi(cap, c, r) -> np.ndarray:
@@ -415,7 +479,7 @@ def _object_candidates(cap, dep, mask, hm, x, planes, roi=None):
     pts, idx = cap.backproject(dep, keep_px)
     if not len(pts):
         return pts, idx
-    keep = geometry.off_planes(pts, planes)
+    keep = geometry.off_planes(pts, planes, tol=PLANE_TOL, origin=cap.camera_pose[:3, 3])
     W = hm.wrist_matrix(x)
     rel = pts - W[:3, 3]
     lz = rel @ W[:3, 2]
@@ -455,36 +519,6 @@ def _seed_component(pts, palm, obj) -> np.ndarray:
     return best if best is not None else np.zeros(len(pts), bool)
 
 
-def _articulation_grid(obj, n: int = 41):
-    if obj.rigid:
-        return []
-    name = obj.state_articulations[0]
-    a = next(a for a in obj.articulations if a["name"] == name)
-    lo, hi = a["range"]
-    out = []
-    for v in np.linspace(lo, hi, n):
-        P, N = obj.posed({name: float(v)})
-        out.append((P, N, float(v)))
-    return out
-
-
-def _grid_index(grid, value) -> int:
-    if not grid:
-        return 0
-    return int(np.argmin([abs(g[2] - value) for g in grid]))
-
-
-def _refine_value(grid, score, gi) -> float:
-    """Parabolic interpolation of the grid minimum."""
-    if 0 < gi < len(grid) - 1:
-        s0, s1, s2 = score[gi - 1], score[gi], score[gi + 1]
-        den = s0 - 2 * s1 + s2
-        off = 0.5 * (s0 - s2) / den if np.isfinite(den) and den > 1e-12 else 0.0
-        step = grid[1][2] - grid[0][2]
-        return float(grid[gi][2] + np.clip(off, -0.5, 0.5) * step)
-    return float(grid[gi][2])
-
-
 def _rest_value(obj) -> float:
     if obj.rigid:
         return 0.0
@@ -492,44 +526,7 @@ def _rest_value(obj) -> float:
     return float(min(max(0.0, a["range"][0]), a["range"][1]))
 
 
-def _rigid_states(signal, frames, fps, D, thr: float = 0.004) -> dict:
-    """still / moving of a rigid object from its displacement (m) from the resting pose
-    (median-filtered; threshold above the resting noise; runs shorter than 6 frames merged)."""
-    from scipy.ndimage import median_filter
-    T = len(signal)
-    signal = median_filter(np.asarray(signal, float), size=5, mode="nearest") if T >= 5 else np.asarray(signal, float)
-    thr = max(thr, 5.0 * float(np.median(signal[: max(3, T // 10)])))
-    moving = signal > thr
-    # hysteresis / debounce: runs shorter than 3 frames are noise
-    lab = moving.astype(int)
-    runs = []
-    for t in range(T):
-        if runs and runs[-1][0] == lab[t]:
-            runs[-1][2] = t
-        else:
-            runs.append([lab[t], t, t])
-    for r in runs:
-        if r[2] - r[1] + 1 < 6 and len(runs) > 1:
-            lab[r[1]:r[2] + 1] = 1 - r[0]
-    cps = states.change_points(np.column_stack([signal]), min_size=3) if T > 8 else [T]
-    trans = []
-    for t in range(1, T):
-        if lab[t] != lab[t - 1]:
-            # onset: walk back to where the displacement left the noise floor
-            if lab[t] == 1:
-                k = t
-                floor = np.median(signal[lab == 0]) if (lab == 0).any() else 0.0
-                while k > 1 and signal[k - 1] > floor + 0.5 * (thr - floor) and signal[k - 1] < signal[k]:
-                    k -= 1
-                mid = k - 0.5
-            else:
-                k = t
-                floor = np.median(signal[lab == 0]) if (lab == 0).any() else 0.0
-                mid = t - 0.5
-            trans.append({"from": "still" if lab[t] else "moving", "to": "moving" if lab[t] else "still",
-                          "start": int(frames[max(t - 1, 0)]), "end": int(frames[t]),
-                          "midpoint": round(float(np.interp(mid, np.arange(T), frames)), 4),
-                          "duration": round(1.0 / fps, 6)})
-    segs = [{"start": int(frames[r[1]]), "end": int(frames[r[2]]), "state": "moving" if r[0] else "still"} for r in runs]
-    return {"labels": lab, "segments": segs, "transitions": trans, "change_points": [int(frames[c - 1]) for c in cps],
-            "state_names": ["still", "moving"]}
+def _rigid_states(poses, frames, fps, D) -> dict:
+    """still / moving of a rigid object from its tracked poses (:func:`states.motion_segment`;
+    the distance matrix of a rigid object holds no state)."""
+    return states.motion_segment(poses, frames, fps)

@@ -203,3 +203,108 @@ def test_thin_part_detection(rig):
         box.apply_translation(centre)
         sdf = geo.ObjectSDF([("box", np.asarray(box.vertices), np.asarray(box.faces))])
         assert geo.through_thin_part(rig, np.zeros(26), np.eye(3), sdf, np.eye(4)[None], surface, 0.0005) is thin
+
+
+def _plate_below_hand(rig, thickness=0.004, gap=0.004):
+    """A thin horizontal plate ``gap`` below the rest-pose hand's lowest skin vertex."""
+    import trimesh
+    jw = geo.joint_world(rig, np.zeros((1, 26)), np.eye(3))
+    V = rig.skin(jw[0])
+    low = float(V[:, 1].min())
+    c = V.mean(axis=0)
+    box = trimesh.creation.box(extents=(0.4, thickness, 0.4))
+    box.apply_translation([c[0], low - gap - thickness / 2, c[2]])
+    return geo.ObjectSDF([("plate", np.asarray(box.vertices), np.asarray(box.faces))])
+
+
+def test_detour_lifts_the_hand_over_a_thin_part_between_two_keys(rig):
+    """Between two key poses above a thin plate the in-between path dips through it (as a sweep
+    between two grips can): the clearing lifts off, travels and descends, leaving the keys and the
+    finger angles alone and the per-frame steps small."""
+    sdf = _plate_below_hand(rig)
+    T = 41
+    poses = np.zeros((T, 26))
+    poses[:, 0] = np.linspace(-0.03, 0.03, T)
+    poses[:, 1] = -0.012 * np.sin(np.linspace(0, np.pi, T))  # 12 mm down: through the 4 mm plate
+    tf = np.repeat(np.eye(4)[None, None], T, 0)
+    full = Penetration(rig, sdf)
+    before = full.per_frame(geo.joint_world(rig, poses, np.eye(3)), tf)
+    assert before.max() > 0.0015 and before[[0, -1]].max() == 0.0
+    out = geo.clear_interval(rig, poses, np.eye(3), sdf, tf, 0, T - 1, penetration=Penetration(rig, sdf, stride=4))
+    after = full.per_frame(geo.joint_world(rig, out, np.eye(3)), tf)
+    assert after.max() < 0.001
+    np.testing.assert_array_equal(out[[0, -1]], poses[[0, -1]])
+    np.testing.assert_array_equal(out[:, 6:], poses[:, 6:])
+    assert np.abs(np.diff(out[:, :3], axis=0)).max() < 0.006
+    # deterministic, and the same within float noise for an input changed by 1e-9
+    again = geo.clear_interval(rig, poses + 1e-9, np.eye(3), sdf, tf, 0, T - 1, penetration=Penetration(rig, sdf, stride=4))
+    assert np.abs(again - out).max() < 1e-5
+
+
+def test_retreat_clears_a_part_that_closes_onto_a_frozen_hand_at_the_end(rig):
+    """After the last key a part moves into the frozen hand and stays (a display closing with no
+    observed transition): the hand backs away from it, eased in from the key, and stays clear."""
+    sdf = _plate_below_hand(rig, thickness=0.03, gap=0.01)
+    T = 40
+    poses = np.repeat(np.zeros(26)[None], T, 0)
+    tf = np.repeat(np.eye(4)[None, None], T, 0)
+    tf[:, 0, 1, 3] = 0.016 * np.clip((np.arange(T) - 15) / 10.0, 0.0, 1.0)  # rises 16 mm, then stays
+    full = Penetration(rig, sdf)
+    before = full.per_frame(geo.joint_world(rig, poses, np.eye(3)), tf)
+    assert before[-1] > 0.003 and before[0] == 0.0
+    out = geo.clear_interval(rig, poses, np.eye(3), sdf, tf, 0, T - 1, penetration=Penetration(rig, sdf, stride=4),
+                             open_end=True)
+    after = full.per_frame(geo.joint_world(rig, out, np.eye(3)), tf)
+    assert after.max() < 0.001
+    np.testing.assert_array_equal(out[0], poses[0])
+    assert np.abs(np.diff(out, axis=0)).max() < 0.07
+
+
+def _replay_scene(wrist, angles, rel):
+    """A state with one object transition a -> b and a package holding one observed transition."""
+    from hoconv_plugins.synthesis.state import SynthState
+    arrays = {"transition/0/times": rel, "transition/0/wrist": wrist, "transition/0/angles": angles}
+    pkg = SimpleNamespace(transitions=[{"from": "a", "to": "b", "duration": float(rel[-1] - rel[0])}], arrays=arrays)
+    times = np.linspace(0.0, 2.0, 61)
+    tr = SimpleNamespace(src="a", dst="b", start=0.8, end=0.8 + float(rel[-1] - rel[0]), midpoint=1.0)
+    track = SimpleNamespace(times=times, transitions=[tr])
+    return SynthState(track=track, package=pkg, rig=None, demonstrator=None, hand=None, ref=np.eye(3), options={})
+
+
+def test_a_replay_with_an_implausibly_fast_wrist_is_not_replayed():
+    """An observed transition whose wrist spins about the object (a mis-registered object pose)
+    is left out with a warning; a plausible one is placed."""
+    from hoconv import so3
+    from hoconv_plugins.synthesis.keyposes import DEFAULTS, place_segments, wrist_speed
+    rel = np.linspace(-0.2, 0.2, 13)
+    ang = np.linspace(0.0, 8 * np.pi, 13)  # 4 turns in 0.4 s
+    wrist = np.repeat(np.eye(4)[None], 13, 0)
+    wrist[:, :3, :3] = so3.to_matrix(so3.from_axis_angle(np.array([0.0, 1.0, 0.0]), ang))
+    wrist[:, 0, 3], wrist[:, 2, 3] = 0.13 * np.cos(ang), 0.13 * np.sin(ang)
+    turn, speed = wrist_speed(rel, wrist)
+    assert turn > 15.0 and speed > 2.0
+    segs, warnings = place_segments(_replay_scene(wrist, np.zeros((13, 20)), rel), dict(DEFAULTS))
+    assert not segs and any("implausibly fast" in w for w in warnings)
+    calm = np.repeat(np.eye(4)[None], 13, 0)
+    calm[:, 0, 3] = np.linspace(0.1, 0.12, 13)
+    segs, warnings = place_segments(_replay_scene(calm, np.zeros((13, 20)), rel), dict(DEFAULTS))
+    assert len(segs) == 1 and not warnings
+
+
+def test_a_tracker_jump_in_a_replayed_finger_angle_is_low_passed():
+    """A finger angle that jumps 0.8 rad in one observed frame is smoothed until it turns no faster
+    than ``max_replay_rate`` (or 5 passes); a slow replay gets the single default pass."""
+    from hoconv_plugins.synthesis.keyposes import DEFAULTS, place_segments, smooth_replay
+    rel = np.linspace(-0.2, 0.2, 13)
+    wrist = np.repeat(np.eye(4)[None], 13, 0)
+    jump = np.zeros((13, 20))
+    jump[7:, 3] = 0.8
+    seg = place_segments(_replay_scene(wrist, jump, rel), dict(DEFAULTS))[0][0]
+    rate = np.abs(np.diff(seg.poses[:, 6:], axis=0)).max() / (rel[1] - rel[0])
+    once = np.abs(np.diff(smooth_replay(jump, 1), axis=0)).max() / (rel[1] - rel[0])
+    assert rate < 0.6 * once
+    np.testing.assert_allclose(seg.poses[:, 6:], smooth_replay(jump, 5), atol=1e-12)  # 1 + 4 more (the cap)
+    slow = np.zeros((13, 20))
+    slow[:, 3] = np.linspace(0.0, 0.3, 13)  # 0.75 rad/s
+    seg = place_segments(_replay_scene(wrist, slow, rel), dict(DEFAULTS))[0][0]
+    np.testing.assert_allclose(seg.poses[:, 6:], smooth_replay(slow, 1), atol=1e-12)

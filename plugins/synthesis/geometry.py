@@ -644,13 +644,27 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
     ``rounds`` corrections; with ``open_start`` / ``open_end`` the interval runs to the animation's first /
     last frame (no key there: the correction is held). A correction is kept only if it lowers the
     summed depth by 10 % without raising the largest one, and with ``keep_steps`` without making
-    any DOF's largest per-frame change grow beyond its own or 0.07 (a quick observed transition)."""
+    any DOF's largest per-frame change grow beyond its own or 0.07 (a quick observed transition).
+
+    Where the hand sweeps through a part on its way between two keys (two grips on either side of
+    a thin part) no local correction helps: between two keys the whole path is first tried as a
+    :func:`detour` (lift off away from the object, travel, descend onto the next key), and a
+    failed local correction falls back to a :func:`retreat` (the hand backed away from the
+    object's centre, fingers relaxed, over the run; with ``open_end`` held to the last frame: a
+    part that closes onto a frozen hand with no observed transition)."""
     poses = np.array(poses, dtype=np.float64)
     if sdf is None or penetration is None or hi - lo < 2 or not len(rig.vertices):
         return poses
     surface = surface or HandSurface(rig)
     inner = np.arange(lo if open_start else lo + 1, hi + 1 if open_end else hi)
     depth = penetration.per_frame(joint_world(rig, poses[inner], ref), part_tf[inner])
+    if not (open_start or open_end) and np.any(depth > tolerance):
+        # between two keys, first the whole path: lift off, travel, descend
+        trial, d2 = detour(rig, poses, ref, sdf, penetration, part_tf, lo, hi, tolerance, hold=ramp)
+        # (retimed, the travel between the holds is quicker: kept only if that makes no new pop)
+        if trial is not None and _accept(poses, trial, depth, d2, lo, hi, keep_steps) \
+                and _no_new_pop(poses, trial, lo, hi):
+            poses, depth = trial, d2
     for _ in range(rounds):
         bad = depth > tolerance
         if not bad.any():
@@ -664,6 +678,16 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
         w = depth[r0:r1 + 1]
         k = int(np.floor(r0 + float((np.arange(len(w)) * w).sum() / w.sum()) + 0.5))
         f, r0, r1 = int(inner[k]), int(inner[r0]), int(inner[r1])
+        t = np.arange(lo, hi + 1, dtype=np.float64)
+        a_ = min(max(r0, lo + ramp), max(r1, lo + 1), hi)
+        b_ = max(min(r1, hi - ramp), min(r0, hi - 1), a_)
+        u = np.where(t < a_, (t - lo) / max(a_ - lo, 1), np.where(t > b_, (hi - t) / max(hi - b_, 1), 1.0))
+        if open_start:
+            u = np.where(t <= b_, 1.0, u)
+        if open_end:
+            u = np.where(t >= a_, 1.0, u)
+        bump = np.sin(0.5 * np.pi * np.clip(u, 0.0, 1.0)) ** 2
+        x = None
         if not through_thin_part(rig, poses[f], ref, sdf, part_tf[f], surface, tolerance):
             # inside a thick part the way out is clear: solved from where it is
             x, _info = solve_pose(rig, poses[f], ref, prior=poses[f], sdf=sdf, part_tf=part_tf[f],
@@ -674,39 +698,168 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
             # object (the depth along the path is continuous, so is where it falls below the
             # tolerance); a frozen hand that a thin part closed through is left as it is
             start = poses[lo] if ((f - lo <= hi - f) and not open_start) or open_end else poses[hi]
-            if np.abs(start - poses[f]).max() <= 1e-3:
+            if np.abs(start - poses[f]).max() > 1e-3:
+                s_ = np.linspace(0.0, 1.0, 21)
+                cand = poses[f][None] + s_[:, None] * (start - poses[f])[None]
+                dd = penetration.per_frame(joint_world(rig, cand, ref), np.repeat(part_tf[f][None], len(s_), 0))
+                ok = np.flatnonzero(dd <= tolerance)
+                if len(ok):
+                    j = int(ok[0])
+                    sj = 0.0
+                    if j > 0:  # the crossing, linearly between the grid points
+                        a0, a1 = dd[j - 1] - tolerance, dd[j] - tolerance
+                        sj = s_[j - 1] + (s_[j] - s_[j - 1]) * a0 / max(a0 - a1, 1e-12)
+                    x = poses[f] + sj * (start - poses[f])
+        trial = d2 = None
+        if x is not None:
+            trial = poses.copy()
+            trial[lo:hi + 1] += bump[:, None] * (x - poses[f])[None]
+            d2 = penetration.per_frame(joint_world(rig, trial[inner], ref), part_tf[inner])
+        if trial is None or not _accept(poses, trial, depth, d2, lo, hi, keep_steps):
+            # the local corrections fail (the hand sweeps through a part on its way between two
+            # keys, or a part closes onto a frozen hand): the hand retreats, eased in and out over
+            # the run like the others (lift off, travel, descend onto the next key)
+            trial, d2 = retreat(rig, poses, ref, penetration, part_tf, f, bump, inner, lo, hi, tolerance,
+                                direction=_away(sdf, poses[f], part_tf[f]))
+            if trial is None or not _accept(poses, trial, depth, d2, lo, hi, keep_steps) \
+                    or not _no_new_pop(poses, trial, lo, hi):
                 break
-            s_ = np.linspace(0.0, 1.0, 21)
-            cand = poses[f][None] + s_[:, None] * (start - poses[f])[None]
-            dd = penetration.per_frame(joint_world(rig, cand, ref), np.repeat(part_tf[f][None], len(s_), 0))
-            ok = np.flatnonzero(dd <= tolerance)
-            if not len(ok):
-                break
-            j = int(ok[0])
-            sj = 0.0
-            if j > 0:  # the crossing, linearly between the grid points
-                a0, a1 = dd[j - 1] - tolerance, dd[j] - tolerance
-                sj = s_[j - 1] + (s_[j] - s_[j - 1]) * a0 / max(a0 - a1, 1e-12)
-            x = poses[f] + sj * (start - poses[f])
-        delta = x - poses[f]
-        t = np.arange(lo, hi + 1, dtype=np.float64)
-        a_ = min(max(r0, lo + ramp), max(r1, lo + 1), hi)
-        b_ = max(min(r1, hi - ramp), min(r0, hi - 1), a_)
-        u = np.where(t < a_, (t - lo) / max(a_ - lo, 1), np.where(t > b_, (hi - t) / max(hi - b_, 1), 1.0))
-        if open_start:
-            u = np.where(t <= b_, 1.0, u)
-        if open_end:
-            u = np.where(t >= a_, 1.0, u)
-        bump = np.sin(0.5 * np.pi * np.clip(u, 0.0, 1.0)) ** 2
-        trial = poses.copy()
-        trial[lo:hi + 1] += bump[:, None] * delta[None]
-        d2 = penetration.per_frame(joint_world(rig, trial[inner], ref), part_tf[inner])
-        grew = False
-        if keep_steps:
-            s0 = np.abs(np.diff(poses[lo:hi + 1], axis=0)).max(axis=0)
-            s1 = np.abs(np.diff(trial[lo:hi + 1], axis=0)).max(axis=0)
-            grew = bool(np.any(s1 > np.maximum(s0, 0.06) + 0.01))  # (up to ~4 degrees a frame is no pop)
-        if grew or d2.sum() > 0.9 * depth.sum() or d2.max() > depth.max() + 1e-4:
-            break
         poses, depth = trial, d2
     return poses
+
+
+def _no_new_pop(poses, trial, lo, hi) -> bool:
+    """No finger angle of ``trial`` changes more in a frame of ``lo..hi`` than the largest change
+    anywhere in the track ``poses`` (or 0.06 rad), give or take 0.005 rad: the detour's quicker
+    travel or the retreat's relaxed fingers make no new largest step."""
+    track_step = float(np.abs(np.diff(poses[:, 6:], axis=0)).max()) if len(poses) > 1 else 0.0
+    return float(np.abs(np.diff(trial[lo:hi + 1, 6:], axis=0)).max()) <= max(track_step, 0.06) + 0.005
+
+
+def _accept(poses, trial, depth, d2, lo, hi, keep_steps) -> bool:
+    """A correction is kept if it lowers the summed depth by 10 % without raising the largest one
+    (and with ``keep_steps`` without any DOF's largest per-frame change growing beyond its own or
+    0.07 rad: up to ~4 degrees a frame is no pop)."""
+    if keep_steps:
+        s0 = np.abs(np.diff(poses[lo:hi + 1], axis=0)).max(axis=0)
+        s1 = np.abs(np.diff(trial[lo:hi + 1], axis=0)).max(axis=0)
+        if np.any(s1 > np.maximum(s0, 0.06) + 0.01):
+            return False
+    return not (d2.sum() > 0.9 * depth.sum() or d2.max() > depth.max() + 1e-4)
+
+
+RETREAT_DISTANCE = 0.06
+RETREAT_OPEN = 0.6
+
+
+def _away(sdf, pose, part_tf) -> np.ndarray:
+    """(3,) unit direction from the object's centre to the wrist of ``pose`` (object frame)."""
+    v = np.asarray(pose)[:3] - object_centre(sdf, part_tf)
+    return v / max(float(np.linalg.norm(v)), 1e-9)
+
+
+def retreat(rig: HandRig, poses, ref, penetration, part_tf, f: int, bump, inner, lo: int, hi: int,
+            tolerance: float, steps: int = 12, direction=None) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The hand of frame ``f`` moved along ``direction`` (unit, object frame; default the back of
+    its palm, +Y of the wrist; :func:`clear_interval` passes the direction from the object's
+    centre to the wrist) by up to ``RETREAT_DISTANCE`` with its fingers' flexion relaxed by up to ``RETREAT_OPEN`` (both
+    proportional to one amount ``s`` in [0, 1]), added over ``lo..hi`` with the time window
+    ``bump``: the smallest ``s`` that keeps every frame of ``inner`` within ``tolerance`` (the
+    crossing linearly between grid points: continuous in the input), else the grid amount with
+    the least largest depth. Returns (poses, per-frame depth of ``inner``) or (None, None)."""
+    flex = np.array([6 + k for k, d in enumerate(rig.dofs) if d.kind == "flex"], dtype=np.int64)
+    unit = np.zeros(26)
+    unit[:3] = RETREAT_DISTANCE * (wrist_matrix(poses[f], ref)[:3, 1] if direction is None else np.asarray(direction))
+    unit[flex] = -RETREAT_OPEN * poses[f][flex]
+    s_ = np.linspace(0.0, 1.0, steps + 1)[1:]
+    sub = np.asarray(inner) - lo
+    trials = np.repeat(poses[None], len(s_), axis=0)
+    trials[:, lo:hi + 1] += s_[:, None, None] * bump[None, :, None] * unit[None, None]
+    win = trials[:, lo:hi + 1][:, sub].reshape(-1, 26)
+    tf = np.repeat(np.asarray(part_tf)[inner][None], len(s_), axis=0).reshape((-1,) + np.asarray(part_tf).shape[1:])
+    dd = penetration.per_frame(joint_world(rig, win, ref), tf).reshape(len(s_), len(sub))
+    worst = dd.max(axis=1)
+    ok = np.flatnonzero(worst <= tolerance)
+    if len(ok):
+        j = int(ok[0])
+        d0 = float(penetration.per_frame(joint_world(rig, poses[inner], ref), np.asarray(part_tf)[inner]).max()) \
+            if j == 0 else worst[j - 1]
+        sp = 0.0 if j == 0 else s_[j - 1]
+        a0, a1 = d0 - tolerance, worst[j] - tolerance
+        sj = sp + (s_[j] - sp) * a0 / max(a0 - a1, 1e-12)
+        # a little past the crossing (the depth along s is not linear): the grid point if closer
+        sj = min(s_[j], sj + 0.25 * (s_[j] - sp))
+    else:
+        sj = float(s_[int(np.argmin(np.round(worst, 5)))])
+    trial = poses.copy()
+    trial[lo:hi + 1] += sj * bump[:, None] * unit[None]
+    d2 = penetration.per_frame(joint_world(rig, trial[inner], ref), np.asarray(part_tf)[inner])
+    return trial, d2
+
+
+def object_centre(sdf: ObjectSDF, part_tf) -> np.ndarray:
+    """(3,) centre of the object's bounding boxes (every part posed by ``part_tf``), object frame."""
+    pts = []
+    for k, (lo, hi) in enumerate(sdf.bounds):
+        c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        pts.append(c @ np.asarray(part_tf[k])[:3, :3].T + np.asarray(part_tf[k])[:3, 3])
+    pts = np.concatenate(pts)
+    return 0.5 * (pts.min(0) + pts.max(0))
+
+
+DETOUR_DISTANCE = 0.12
+DETOUR_OPEN = 0.0
+
+
+def detour(rig: HandRig, poses, ref, sdf, penetration, part_tf, lo: int, hi: int, tolerance: float,
+           hold: int = 6, steps: int = 12) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Lift off, travel, descend: the path between the key poses of frames ``lo`` and ``hi`` is
+    retimed to wait ``hold`` frames at each key (the travel runs in between) while the hand moves
+    away from the object (its wrist along the direction from the object's centre, blended from
+    the one at ``lo`` to the one at ``hi``, by up to ``DETOUR_DISTANCE``, its fingers' flexion
+    relaxed by up to ``DETOUR_OPEN``, 0: the fingers keep their path), eased in (``sin^2``) over
+    the first hold and out over the last. The amount ``s`` in [0, 1] is the smallest that keeps every frame within ``tolerance``
+    (the crossing linearly between grid points), else the grid amount with the least largest
+    depth. Returns (poses, per-frame depth of ``lo < t < hi``) or (None, None)."""
+    n = hi - lo
+    hold = int(min(hold, n // 3))
+    if hold < 1:
+        return None, None
+    poses = np.asarray(poses, dtype=np.float64)
+    t = np.arange(lo, hi + 1, dtype=np.float64)
+    # retimed: frame lo + g(t) of the original path, g = 0 over the first hold, n over the last
+    g = np.clip((t - lo - hold) / max(n - 2 * hold, 1), 0.0, 1.0) * n
+    base = np.stack([np.interp(g, np.arange(n + 1.0), poses[lo:hi + 1, d]) for d in range(26)], axis=1)
+    u = np.clip(np.minimum(t - lo, hi - t) / hold, 0.0, 1.0)
+    bump = np.sin(0.5 * np.pi * u) ** 2
+    dirs = []
+    for f in (lo, hi):
+        v = poses[f, :3] - object_centre(sdf, part_tf[f])
+        dirs.append(v / max(float(np.linalg.norm(v)), 1e-9))
+    w = (g / n)[:, None]
+    d = (1.0 - w) * dirs[0][None] + w * dirs[1][None]  # (not renormalised: continuous where they oppose)
+    flex = np.array([6 + k for k, dd in enumerate(rig.dofs) if dd.kind == "flex"], dtype=np.int64)
+    unit = np.zeros((n + 1, 26))
+    unit[:, :3] = DETOUR_DISTANCE * bump[:, None] * d
+    unit[:, flex] = -DETOUR_OPEN * bump[:, None] * base[:, flex]
+    inner = np.arange(lo + 1, hi)
+    s_ = np.linspace(0.0, 1.0, steps + 1)
+    trials = (base[None] + s_[:, None, None] * unit[None])[:, 1:-1]
+    tf = np.repeat(np.asarray(part_tf)[inner][None], len(s_), axis=0).reshape((-1,) + np.asarray(part_tf).shape[1:])
+    dd = penetration.per_frame(joint_world(rig, trials.reshape(-1, 26), ref), tf).reshape(len(s_), len(inner))
+    worst = dd.max(axis=1)
+    ok = np.flatnonzero(worst <= tolerance)
+    if len(ok):
+        j = int(ok[0])
+        sj = 0.0
+        if j > 0:
+            a0, a1 = worst[j - 1] - tolerance, worst[j] - tolerance
+            sj = s_[j - 1] + (s_[j] - s_[j - 1]) * a0 / max(a0 - a1, 1e-12)
+            sj = min(s_[j], sj + 0.25 * (s_[j] - s_[j - 1]))
+    else:
+        sj = float(s_[int(np.argmin(np.round(worst, 5)))])
+    out = poses.copy()
+    out[lo:hi + 1] = base + sj * unit
+    out[lo], out[hi] = poses[lo], poses[hi]
+    d2 = penetration.per_frame(joint_world(rig, out[inner], ref), np.asarray(part_tf)[inner])
+    return out, d2

@@ -16,7 +16,11 @@ out of the object (:func:`geometry.clear_interval`): where the interpolated or f
 it (a finger swept through a part between two presses, a part moving into a frozen hand), a
 correction found at one frame of the run (solved clear there, or across a thin part pulled back
 towards the nearer key just far enough) is eased in and out between the keys, which are left
-untouched.
+untouched. Where that cannot work (the interpolation between two grips on either side of a
+thin part sweeps the hand through it) the path is retimed to lift off the first key away from
+the object, travel and descend onto the next (:func:`geometry.detour`); after the last key (a part
+closing onto the frozen hand, e.g. with no observed transition for it) the hand backs away and
+stays there (:func:`geometry.retreat`).
 
 Options (defaults): ``warp`` "sqrt" (equation (2)); "linear" gives plain linear interpolation
 (the naive baseline uses it); ``clear`` True.

@@ -29,7 +29,12 @@ pose of the next segment when no contact key lies in between, else the replay's 
 
 Options (defaults): ``tip_tolerance`` 0.001 m, ``clearance`` 0.0002 m, ``min_stretch`` 0.25,
 ``max_stretch`` 4.0, ``allow_unreachable`` False, ``max_wrist_move`` 0.06 m, ``smooth_replay`` 1
-(passes of a [1, 2, 1] / 4 filter over the observed transition: tracking jitter is not replayed).
+(passes of a [1, 2, 1] / 4 filter over the observed transition: tracking jitter is not replayed;
+up to 4 more while a finger angle turns faster than ``max_replay_rate`` 5 rad/s),
+``max_replay_turn`` 15 rad/s and ``max_replay_speed`` 2 m/s: an observed transition whose wrist
+turns or moves faster than that in the object's frame (a hand does not; the object's pose was
+mis-registered, e.g. a cup's yaw spinning in the fit) is not replayed (a warning; the hand holds
+its pose as when the package has no such transition).
 """
 from __future__ import annotations
 
@@ -43,7 +48,8 @@ from . import geometry as geo
 from .state import Key, Segment, SynthState, replace
 
 DEFAULTS = {"tip_tolerance": 0.001, "clearance": 0.0002, "min_stretch": 0.25, "max_stretch": 4.0,
-            "allow_unreachable": False, "max_wrist_move": 0.06, "smooth_replay": 1}
+            "allow_unreachable": False, "max_wrist_move": 0.06, "smooth_replay": 1,
+            "max_replay_turn": 15.0, "max_replay_speed": 2.0, "max_replay_rate": 5.0}
 
 
 def state_prior(package, state: str | None):
@@ -107,6 +113,20 @@ def _segment_pose(seg, t) -> np.ndarray:
     return np.array([np.interp(t, seg.times, seg.poses[:, d]) for d in range(seg.poses.shape[1])])
 
 
+def wrist_speed(times, wrist) -> tuple[float, float]:
+    """(largest angular speed rad/s, largest speed m/s) of observed wrist transforms (M, 4, 4) in
+    the object's frame at ``times`` (M,)."""
+    times = np.asarray(times, dtype=np.float64)
+    w = np.asarray(wrist, dtype=np.float64)
+    if len(times) < 2:
+        return 0.0, 0.0
+    dt = np.maximum(np.diff(times), 1e-6)
+    q = so3.from_matrix(w[:, :3, :3])
+    turn = so3.angle_between(q[1:], q[:-1]) / dt
+    move = np.linalg.norm(np.diff(w[:, :3, 3], axis=0), axis=1) / dt
+    return float(turn.max()), float(move.max())
+
+
 def smooth_replay(poses, passes: int) -> np.ndarray:
     """Observed poses (M, 26) low-passed along time by ``passes`` passes of the binomial filter
     [1, 2, 1] / 4 (ends replicated): the tracker's frame-to-frame jitter would otherwise be
@@ -144,10 +164,25 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
         sel = (rel >= lo_r - 1e-9) & (rel <= hi_r + 1e-9)
         if sel.sum() < 2:
             continue
+        speed = wrist_speed(rel[sel], a[f"transition/{k}/wrist"][sel])
+        if speed[0] > opts["max_replay_turn"] or speed[1] > opts["max_replay_speed"]:
+            warnings.append(f"package transition {k} ({tr.src} -> {tr.dst}): the observed wrist moves implausibly fast "
+                            f"in the object's frame ({speed[0]:.0f} rad/s, {speed[1]:.1f} m/s: a mis-registered object "
+                            f"pose); not replayed, the hand holds its pose")
+            continue
         placed = tr.midpoint + s * rel[sel]
         poses = geo.make_pose(a[f"transition/{k}/wrist"][sel], a[f"transition/{k}/angles"][sel], state.ref)
         poses[:, 3:6] = geo.continuous_rotvec(poses[:, 3:6])
-        poses = smooth_replay(poses, int(opts.get("smooth_replay", 0) or 0))
+        passes = int(opts.get("smooth_replay", 0) or 0)
+        poses = smooth_replay(poses, passes)
+        # a tracker's jump in a finger angle (e.g. a thumb snapping 40 degrees in one frame) is
+        # low-passed further, up to 4 more passes, until no angle turns faster than max_replay_rate
+        # (none with smoothing off)
+        for _ in range(4 if passes > 0 else 0):
+            rate = np.abs(np.diff(poses[:, 6:], axis=0)).max(axis=1) / np.maximum(np.diff(rel[sel]), 1e-6)
+            if not len(rate) or rate.max() <= opts["max_replay_rate"]:
+                break
+            poses = smooth_replay(poses, 1)
         inside = (placed >= t0 - 1e-9) & (placed <= t1 + 1e-9)
         if inside.sum() < 2:
             warnings.append(f"transition {tr.src} -> {tr.dst} at {tr.midpoint:.2f} s: its hand interval lies outside the animation")

@@ -6,7 +6,9 @@ Per frame:
    the wrist) cut off, as world points in a KD-tree; the depth image for free-space tests.
 2. *Graphical model*: one node per hand segment (palm + 15 phalanges, :data:`SEGMENTS`, a tree
    rooted at the palm). Each node draws ``n_samples`` rigid states around its last state (moved by
-   the wrist's constant-velocity prediction). Unary score: the segment's camera-facing model
+   the wrist's constant-velocity prediction); a finger's samples are drawn along its chain (sample
+   ``j`` of a phalanx hangs at the end of sample ``j`` of its parent, rotated mostly in flexion),
+   so a whole finger can curl between frames. Unary score: the segment's camera-facing model
    surface samples against the observed points (truncated squared distance to the nearest point)
    plus a free-space violation (model in front of a measured, farther surface). Pairwise
    compatibility between neighbours: joint connection (the child's joint must sit where the
@@ -16,9 +18,14 @@ Per frame:
 3. *Local refinement*: Levenberg-Marquardt on the 26 kinematic DOFs (wrist 6 + 20 angles within
    limits), ICP-style: observed points to the model surface (capsules / palm slab) and visible,
    unoccluded model samples to the observed points, analytic Jacobians, plus a temporal prior.
+4. *Re-acquisition*: when the skin points' centroid moves far from where the prediction moved
+   the hand (a fast move, a lost track), a second hypothesis (the last pose shifted with the
+   centroid) is tracked too and kept if it explains the depth data better (:meth:`Tracker.fit_score`).
 
-Initialised from the first labelled frame (fit of the model to the labelled joints); every other
-labelled key frame re-anchors the track (the semi-automatic part of the paper).
+Initialised from the first labelled frame (fit of the model to the labelled joints); the labelled
+key frames are hard observations at their own frames, and between them their interpolation is the
+weak prior of the finger angles (hidden fingers drift towards the labels; the semi-automatic part
+of the paper).
 """
 from __future__ import annotations
 
@@ -52,7 +59,7 @@ def _ancestors(j):
 
 
 class Tracker:
-    def __init__(self, model: HandModel, capture, *, n_samples: int = 32, max_points: int = 600,
+    def __init__(self, model: HandModel, capture, *, n_samples: int = 48, max_points: int = 600,
                  iterations: int = 5, seed: int = 0):
         self.m = model
         self.cap = capture
@@ -83,16 +90,46 @@ class Tracker:
             self.offsets.append(M)
         self.seg_pts = [np.flatnonzero(model.pt_seg == s) for s in range(len(SEGMENTS))]
         self.seg_dofs = {si: list(model.joint_dofs[carry[si]]) for si in range(1, len(SEGMENTS))}
-        self.stats = {"bp_changed": 0, "frames": 0}
+        self.stats = {"bp_changed": 0, "frames": 0, "reacquired": 0}
         self.prior_t, self.prior_r, self.prior_a = 0.01, 0.1, 0.12
         self.w_d2m, self.w_m2d = 1.0, 0.0
         self.outlier, self.huber = 0.012, 0.004
         self.wrist_cut = -0.012
         self.anchor, self.anchor_sigma = None, 0.5
+        self.centroid = self.centroid_prev = None   # skin-point centroids (this frame, the last one)
+        self.jump = 0.02          # centroid shift beyond the predicted wrist motion that re-acquires
+        self._raw = np.zeros((0, 3))
+        self.chain, self.chain_sd = True, (0.25, 0.08, 0.02)   # flexion, abduction, twist (rad)
+
+    # -- labelled key poses ----------------------------------------------------------------------
+    def set_key_poses(self, frames, angles) -> None:
+        """The labelled key frames' finger angles (fits of the model to the labels, part of the
+        capture): between two of them the weak prior for what the data does not constrain (hidden
+        fingers) is their interpolation, after the last one its value."""
+        order = np.argsort(frames)
+        self.key_frames = np.asarray(frames, dtype=np.float64)[order]
+        self.key_angles = np.asarray(angles, dtype=np.float64)[order]
+
+    def anchor_at(self, frame) -> np.ndarray | None:
+        kf = getattr(self, "key_frames", None)
+        if kf is None or not len(kf):
+            return self.anchor
+        return np.array([np.interp(frame, kf, self.key_angles[:, d]) for d in range(self.key_angles.shape[1])])
+
+    def at_frame(self, frame) -> None:
+        """Before :meth:`step` on ``frame``: the weak prior is the key poses' interpolation there."""
+        if getattr(self, "key_frames", None) is not None and len(self.key_frames):
+            self.anchor = self.anchor_at(frame)
 
     # -- observation ---------------------------------------------------------------------------
     def observe(self, mask: np.ndarray, depth: np.ndarray, x_pred: np.ndarray) -> Observation:
         pts, _ = self.cap.backproject(depth, mask)
+        self._raw = pts
+        if len(pts):
+            self.centroid_prev, self.centroid = self.centroid, pts.mean(0)
+        return self._crop(pts, depth, x_pred)
+
+    def _crop(self, pts: np.ndarray, depth: np.ndarray, x_pred: np.ndarray) -> Observation:
         n_raw = len(pts)
         W = self.m.wrist_matrix(x_pred)
         if len(pts):
@@ -104,6 +141,21 @@ class Tracker:
         if len(pts) > self.max_points:
             pts = pts[np.linspace(0, len(pts) - 1, self.max_points).astype(int)]
         return Observation(pts, cKDTree(pts) if len(pts) >= 10 else None, depth, n_raw)
+
+    def fit_score(self, x: np.ndarray, depth: np.ndarray, tree: cKDTree) -> float:
+        """Whole-hand data score of pose ``x`` (lower is better), independent of the crop: the
+        visible, unoccluded model samples' truncated squared distance to the nearest skin point
+        plus the free-space violation rate of the visible samples."""
+        mp, mn, _ = self.m.surface_points(self.m.fk(x).world)
+        vis = np.einsum("pi,pi->p", mn, mp - self.cam) < 0
+        if not vis.any():
+            return np.inf
+        viol, occ = self._free_space(mp, depth)
+        use = vis & ~occ
+        dist, _ = tree.query(mp[use], k=1, distance_upper_bound=0.02)
+        dist = np.minimum(dist, 0.02)
+        data = float(((dist / 0.005) ** 2).sum() / max(use.sum(), 1))
+        return data + 8.0 * float((viol & vis).sum() / vis.sum())
 
     def _free_space(self, pts_world: np.ndarray, depth: np.ndarray, margin=0.012) -> tuple[np.ndarray, np.ndarray]:
         """(violation (P,) bool: model point in front of a farther measured surface,
@@ -137,6 +189,29 @@ class Tracker:
         out = np.tile(T_pred, (S, 1, 1))
         out[:, :3, :3] = T_pred[:3, :3] @ R           # rotate about the segment's joint (local)
         out[:, :3, 3] += tv
+        return out
+
+    def _chain_samples(self, Tpred: np.ndarray) -> list[np.ndarray]:
+        """Samples of every segment, each finger's drawn along its kinematic chain: sample ``j`` of
+        a phalanx hangs at the end of sample ``j`` of its parent phalanx (the proximal ones at the
+        predicted palm) with the predicted relative rotation times a perturbation that is mostly
+        flexion, so a whole finger can curl between frames (independent samples around each
+        segment's last position cannot: a rotated parent moves its child's joint out of reach of
+        the connection term)."""
+        S, rng = self.S, self.rng
+        out = [self._samples(Tpred[0], 0)]
+        sd = np.array(self.chain_sd)
+        for si in range(1, len(SEGMENTS)):
+            p = SEG_PARENT[si]
+            rel = np.linalg.inv(Tpred[p] @ self.offsets[si]) @ Tpred[si]     # predicted joint rotation
+            rv = rng.normal(0.0, 1.0, (S, 3)) * sd
+            rv[0] = 0
+            if len(self.seg_dofs[si]) == 1:
+                rv[:, 1] *= 0.3
+            R = np.tile(np.eye(4), (S, 1, 1))
+            R[:, :3, :3] = rel[:3, :3] @ Rotation.from_rotvec(rv).as_matrix()
+            base = np.repeat(Tpred[0][None], S, 0) if p == 0 else out[p]
+            out.append(base @ self.offsets[si] @ R)
         return out
 
     def _unary(self, T: np.ndarray, si: int, obs: Observation) -> np.ndarray:
@@ -186,7 +261,10 @@ class Tracker:
     def belief_propagation(self, x_pred: np.ndarray, obs: Observation) -> np.ndarray:
         Tpred = self._segment_world(x_pred)
         nseg = len(SEGMENTS)
-        samples = [self._samples(Tpred[s], s) for s in range(nseg)]
+        if self.chain:
+            samples = self._chain_samples(Tpred)
+        else:
+            samples = [self._samples(Tpred[s], s) for s in range(nseg)]
         unary = [self._unary(samples[s], s, obs) for s in range(nseg)]
         pair = {s: self._pairwise(samples[SEG_PARENT[s]], samples[s], s) for s in range(1, nseg)}
         choice = min_sum_tree(unary, pair, SEG_PARENT)
@@ -237,25 +315,27 @@ class Tracker:
                 hub = np.minimum(1.0, self.huber / np.maximum(np.abs(d_), 1e-9)) ** 0.5   # Huber weights
                 wgt = self.w_d2m * hub / sd / np.sqrt(len(p_)) * np.sqrt(150)
                 rows.append(J * wgt[:, None]), res.append(d_ * wgt)
-            # visible unoccluded model samples -> observed points
-            mp, mn, seg = m.surface_points(W)
-            vis = np.einsum("pi,pi->p", mn, mp - self.cam) < 0
-            viol, occ = self._free_space(mp, obs.depth)
-            use = vis & ~occ
-            if use.any():
-                mp_, j_ = mp[use], m.pt_joint[use]
-                dist, ii = obs.tree.query(mp_, k=1, distance_upper_bound=0.02)
-                ok = np.isfinite(dist) & (dist > 1e-6)
-                if ok.sum() > 5:
-                    mp_, j_, dist, o = mp_[ok], j_[ok], dist[ok], obs.points[ii[ok]]
-                    u = (mp_ - o) / dist[:, None]
-                    J = np.zeros((len(mp_), 26))
-                    J[:, :3] = u
-                    J[:, 3:6] = np.cross(mp_ - w, u)
-                    a = np.einsum("kj,nkj->nk", fk.dof_axis, np.cross(mp_[:, None] - fk.dof_origin[None], u[:, None]))
-                    J[:, 6:] = a * self.affects[j_]
-                    wgt = self.w_m2d / sm / np.sqrt(len(mp_)) * np.sqrt(100)
-                    rows.append(J * wgt), res.append(dist * wgt)
+            # visible unoccluded model samples -> observed points (off by default: w_m2d = 0)
+            if self.w_m2d > 0:
+                mp, mn, seg = m.surface_points(W)
+                vis = np.einsum("pi,pi->p", mn, mp - self.cam) < 0
+                viol, occ = self._free_space(mp, obs.depth)
+                use = vis & ~occ
+                wv = np.full(len(mp), self.w_m2d / np.sqrt(max(int(use.sum()), 1)))
+                if use.any():
+                    mp_, j_, wv = mp[use], m.pt_joint[use], wv[use]
+                    dist, ii = obs.tree.query(mp_, k=1, distance_upper_bound=0.02)
+                    ok = np.isfinite(dist) & (dist > 1e-6)
+                    if ok.sum() > 5:
+                        mp_, j_, dist, o, wv = mp_[ok], j_[ok], dist[ok], obs.points[ii[ok]], wv[ok]
+                        u = (mp_ - o) / dist[:, None]
+                        J = np.zeros((len(mp_), 26))
+                        J[:, :3] = u
+                        J[:, 3:6] = np.cross(mp_ - w, u)
+                        a = np.einsum("kj,nkj->nk", fk.dof_axis, np.cross(mp_[:, None] - fk.dof_origin[None], u[:, None]))
+                        J[:, 6:] = a * self.affects[j_]
+                        wgt = wv / sm * np.sqrt(100)
+                        rows.append(J * wgt[:, None]), res.append(dist * wgt)
             # temporal prior
             Jp = np.zeros((26, 26))
             rp = np.zeros(26)
@@ -293,6 +373,24 @@ class Tracker:
             return x_pred, obs
         x = self.belief_propagation(x_pred, obs)
         x = self.refine(x, x_pred, obs)
+        # re-acquisition: the skin points moved far from where the prediction put the hand (a fast
+        # move, a lost track): a second hypothesis at the last pose shifted with the skin-point
+        # centroid, kept if it explains the depth data better
+        if self.centroid_prev is not None:
+            shift = self.centroid - self.centroid_prev
+            if np.linalg.norm(shift - (x_pred[:3] - x_prev[:3])) > self.jump:
+                xc = x_prev.copy()
+                xc[:3] += shift
+                obs_c = self._crop(self._raw, depth, xc)
+                if obs_c.tree is not None:
+                    y = self.refine(self.belief_propagation(xc, obs_c), xc, obs_c)
+                    raw = self._raw
+                    if len(raw) > 2000:
+                        raw = raw[np.linspace(0, len(raw) - 1, 2000).astype(int)]
+                    tree = cKDTree(raw)
+                    if self.fit_score(y, depth, tree) < self.fit_score(x, depth, tree):
+                        self.stats["reacquired"] += 1
+                        x, obs = y, obs_c
         return x, obs
 
 

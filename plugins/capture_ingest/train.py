@@ -124,7 +124,7 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
                 obs = tracker.observe(mask, dep, x)
             else:
                 xp = predict(xs[-2:]) if len(xs) >= 2 else xs[-1]
-                tracker.anchor = tracker.anchor_at(i)
+                tracker.at_frame(i)
                 x, obs = tracker.step(xp, xs[-1], mask, dep)
             xs.append(x)
             X[k] = x

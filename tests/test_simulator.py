@@ -199,3 +199,16 @@ def test_groundtruth_contacts_hold(object_id, demo, stride):
                 assert abs(dist) < 0.001, (i, finger)
     if object_id in ("phone", "camera"):
         assert pressed > 0
+
+
+@pytest.mark.parametrize("object_id,demo", [("phone", "open-dial-close"), ("camera", "zoom-out-in"),
+                                            ("cup", "grasp-lift-release")])
+def test_demonstrations_move_like_a_hand(object_id, demo):
+    """No ground-truth joint moves more than 40 mm between frames at 30 Hz (1.2 m/s): the phone's
+    regrip used to re-seat the palm every frame and jumped 12 cm where the seat switched faces."""
+    from hoconv_plugins.structured_light.demos import get_demo
+
+    d = get_demo(object_id, demo, 0)
+    joints = np.stack([d.hand.pose(f.wrist, f.angles)[:, :3, 3] for f in map(d.frame, range(d.n_frames))])
+    step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max()
+    assert step < 0.040, f"{object_id}: a joint moves {step * 1000:.1f} mm in one frame"

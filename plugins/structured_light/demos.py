@@ -267,9 +267,12 @@ class OpenDialClose(Demo):
                 or name == "thumb_rest":
             rel, ang = self.rel_a, self.ang_a
         elif name == "regrip":
-            rel = pose_lerp(self.rel_a, self.rel_b, minjerk(s))
-            rel, ang = self._grip(rel, self.base, ("index", "middle", "ring", "little"),
-                                  [{"hinge": PHONE_OPEN}, {"hinge": 0.0}], seat=True)
+            # the phone slides into the hand between the two seated grips; the fingers ease off it
+            # on the way (re-seating and re-closing every frame jumped 5 cm where the seat search
+            # switched faces)
+            u = minjerk(s)
+            rel = pose_lerp(self.rel_a, self.rel_b, u)
+            ang = _blend(_blend(self.ang_a, self.ang_b, u), self.base, 0.35 * np.sin(np.pi * s) ** 2)
         else:
             rel, ang = self.rel_b, self.ang_b
         wrist = pose @ rel

@@ -158,15 +158,29 @@ def _runs(x) -> list[tuple[int, int, int]]:
 
 
 def articulation_states(values: dict, states: list[dict]) -> np.ndarray:
-    """(T,) index of the articulation state whose ranges hold every value, else -1."""
+    """(T,) index of the articulation state whose ranges hold every value, else -1.
+
+    The ranges are the values observed in the demonstration; an animation may go past the
+    extremes (a display opened a little further than the demonstrator did), so the state with the
+    highest range of an articulation holds every value above it and the one with the lowest
+    every value below it."""
     T = len(next(iter(values.values()))) if values else 0
     out = np.full(T, -1, np.int64)
-    for k, st in enumerate(states):
+    ranges = [st.get("ranges") or {} for st in states]
+    top, bottom = {}, {}
+    for art in {a for r in ranges for a in r}:
+        his = [(r[art][1], k) for k, r in enumerate(ranges) if art in r]
+        los = [(r[art][0], k) for k, r in enumerate(ranges) if art in r]
+        if len(his) > 1:
+            top[art], bottom[art] = max(his)[1], min(los)[1]
+    for k, rng in enumerate(ranges):
         ok = np.ones(T, bool)
-        for art, (lo, hi) in (st.get("ranges") or {}).items():
+        for art, (lo, hi) in rng.items():
             if art not in values:
                 ok[:] = False
                 break
+            lo = -np.inf if bottom.get(art) == k else lo
+            hi = np.inf if top.get(art) == k else hi
             ok &= (values[art] >= lo - 1e-9) & (values[art] <= hi + 1e-9)
         out[ok & (out < 0)] = k
     return out

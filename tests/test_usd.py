@@ -6,7 +6,6 @@ plus a Y-up metre and a Z-up centimetre variant) next to the same animation as a
 from __future__ import annotations
 
 import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -118,17 +117,23 @@ def object_glb(path: Path) -> Path:
     return path
 
 
-def skinning_errors(stage: Usd.Stage, rig, motion, every: int = 1) -> tuple[float, float]:
-    """(joint, vertex) largest errors in metres of UsdSkel's evaluation of ``stage`` (joint world
-    transforms, LBS skinned points) against ``rig.world`` / ``rig.skin`` of ``motion``."""
+def usdskel_queries(stage: Usd.Stage):
+    """(skeleton query, skinning query of the one skinned mesh, C: stage -> hoconv coordinates) of
+    the stage's one SkelRoot, through ``UsdSkel.Cache``."""
     c = stage_to_hoconv(UsdGeom.GetStageMetersPerUnit(stage), UsdGeom.GetStageUpAxis(stage))
-    ci = np.linalg.inv(c)
     cache = UsdSkel.Cache()
     root = UsdSkel.Root(next(p for p in stage.Traverse() if p.IsA(UsdSkel.Root)))
     cache.Populate(root, Usd.PrimDefaultPredicate)
     (binding,) = cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
-    skel_q = cache.GetSkelQuery(binding.GetSkeleton())
     (skin_q,) = binding.GetSkinningTargets()
+    return cache.GetSkelQuery(binding.GetSkeleton()), skin_q, c
+
+
+def skinning_errors(stage: Usd.Stage, rig, motion, every: int = 1) -> tuple[float, float]:
+    """(joint, vertex) largest errors in metres of UsdSkel's evaluation of ``stage`` (joint world
+    transforms, LBS skinned points) against ``rig.world`` / ``rig.skin`` of ``motion``."""
+    skel_q, skin_q, c = usdskel_queries(stage)
+    ci = np.linalg.inv(c)
     rest_points = UsdGeom.Mesh(skin_q.GetPrim()).GetPointsAttr().Get()
     ref = rig.world(motion.wrist, motion.rotations)
     tcps = stage.GetTimeCodesPerSecond()

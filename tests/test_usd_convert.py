@@ -15,10 +15,10 @@ import pytest
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdSkel, UsdValidation, Vt
 
 from hoconv import api
-from hoconv.hand import JOINTS, TOPO_ORDER
+from hoconv.hand import JOINTS
 from hoconv.rig import load_rig
-from hoconv_plugins.usd.asset import stage_to_hoconv
 from hoconv_plugins.usd.from_gltf import write_from_gltf
+from test_usd import usdskel_queries
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 UNSTABLE = pytest.mark.xfail(strict=True, reason="issue 5/6: with the rebuilt bundled packages the synthesis passes still take discrete decisions (contact solves settling at the SDF's mid-plane of the 8 mm phone body where its gradient flips; clearing thresholds and the rounded correction frame in geometry.clear_interval) that float-level differences of the USD/FBX input flip")
@@ -60,20 +60,15 @@ def validator():
     return errors
 
 
-def usdskel_joint_positions(stage: Usd.Stage, times) -> tuple[np.ndarray, list[str]]:
-    """((J, T, 3) joint world positions in metres +Y up, joint names) as UsdSkel evaluates them."""
-    c = stage_to_hoconv(UsdGeom.GetStageMetersPerUnit(stage), UsdGeom.GetStageUpAxis(stage))
+def usdskel_joint_positions(stage: Usd.Stage, times):
+    """((J, T, 3) joint world positions in metres +Y up, joint names, (skeleton query, skinning
+    query, C)) as UsdSkel evaluates them."""
+    skel_q, skin_q, c = usdskel_queries(stage)
     ci = np.linalg.inv(c)
-    cache = UsdSkel.Cache()
-    root = UsdSkel.Root(next(p for p in stage.Traverse() if p.IsA(UsdSkel.Root)))
-    cache.Populate(root, Usd.PrimDefaultPredicate)
-    (binding,) = cache.ComputeSkelBindings(root, Usd.PrimDefaultPredicate)
-    skel_q = cache.GetSkelQuery(binding.GetSkeleton())
     names = [str(j).rsplit("/", 1)[-1] for j in skel_q.GetJointOrder()]
     xf = UsdGeom.XformCache()
     out = np.empty((len(names), len(times), 3))
     tcps = stage.GetTimeCodesPerSecond()
-    (skin_q,) = binding.GetSkinningTargets()
     for k, t in enumerate(times):
         xf.SetTime(Usd.TimeCode(float(t) * tcps))
         jw = np.array([c @ np.array(m).T @ ci for m in skel_q.ComputeJointWorldTransforms(xf)])

@@ -337,6 +337,26 @@ def _apply(T: np.ndarray, x: np.ndarray, c: np.ndarray) -> np.ndarray:
     return dT @ T
 
 
+def _gate(it: int, iterations: int, max_dist: float, final_dist: float) -> float:
+    """Correspondence distance gate of iteration ``it``: from ``max_dist`` down to ``final_dist``
+    over the first 60 % of the iterations."""
+    return max_dist + (final_dist - max_dist) * min(it / max(iterations * 0.6, 1), 1.0)
+
+
+def _matches(src, T, tree: cKDTree, gate: float, trim: float):
+    """Trimmed nearest-neighbour correspondences of ``src`` posed by ``T``: (posed points (N, 3),
+    inlier mask (N,), index into the tree's points (N,)), or None with fewer than 6 within
+    ``gate``; ``trim`` < 1 keeps that quantile of the matched distances."""
+    p = src @ T[:3, :3].T + T[:3, 3]
+    d, i = tree.query(p, k=1, distance_upper_bound=gate)
+    ok = np.isfinite(d)
+    if ok.sum() < 6:
+        return None
+    if trim < 1.0:
+        ok &= d <= np.quantile(d[ok], trim)
+    return p, ok, i
+
+
 def icp(src: np.ndarray, tgt: np.ndarray, tgt_nrm: np.ndarray, T0: np.ndarray, *, tree: cKDTree | None = None,
         iterations: int = 20, max_dist: float = 0.01, final_dist: float = 0.004, trim: float = 0.9,
         min_eig: float = 0.0, view: View | None = None, view_weight: float = 1.0, floor=None, solids=()):
@@ -359,15 +379,10 @@ def icp(src: np.ndarray, tgt: np.ndarray, tgt_nrm: np.ndarray, T0: np.ndarray, *
     L = max(float(np.linalg.norm(tgt - tgt.mean(0), axis=1).max()), 0.01)
     scale = np.array([1 / L] * 3 + [1.0] * 3)
     for it in range(iterations):
-        md = max_dist + (final_dist - max_dist) * min(it / max(iterations * 0.6, 1), 1.0)
-        p = src @ T[:3, :3].T + T[:3, 3]
-        d, i = tree.query(p, k=1, distance_upper_bound=md)
-        ok = np.isfinite(d)
-        if ok.sum() < 6:
+        m = _matches(src, T, tree, _gate(it, iterations, max_dist, final_dist), trim)
+        if m is None:
             break
-        if trim < 1.0:
-            thr = np.quantile(d[ok], trim)
-            ok &= d <= thr
+        p, ok, i = m
         pp, q, n = p[ok], tgt[i[ok]], tgt_nrm[i[ok]]
         c = pp.mean(0)
         r = np.einsum("ij,ij->i", pp - q, n)
@@ -464,16 +479,11 @@ def track_icp(src: np.ndarray, grid: ModelGrid, T0: np.ndarray, a0: float, *, it
     art = grid.articulated
     scale = np.array([1 / grid.radius] * 3 + [1.0] * 3 + ([1 / grid.lever] if art else []))
     for it in range(iterations):
-        md = max_dist + (final_dist - max_dist) * min(it / max(iterations * 0.6, 1), 1.0)
         gi = grid.index(a)
-        p = src @ T[:3, :3].T + T[:3, 3]
-        d, i = grid.trees[gi].query(p, k=1, distance_upper_bound=md)
-        ok = np.isfinite(d)
-        if ok.sum() < 6:
+        m = _matches(src, T, grid.trees[gi], _gate(it, iterations, max_dist, final_dist), trim)
+        if m is None:
             break
-        if trim < 1.0:
-            thr = np.quantile(d[ok], trim)
-            ok &= d <= thr
+        p, ok, i = m
         pp, q, n = p[ok], grid.pts[gi][i[ok]], grid.nrm[gi][i[ok]]
         c = pp.mean(0)
         r = np.einsum("ij,ij->i", pp - q, n)

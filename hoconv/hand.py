@@ -149,8 +149,17 @@ class HandRig:
         return forward_kinematics(wrist, self.rest_rotations[None], self.rest_translations)[0]
 
     def inverse_binds(self) -> np.ndarray:
-        """(26, 4, 4) inverse bind matrices (rig space -> joint space)."""
-        return np.linalg.inv(self.rest_world())
+        """(26, 4, 4) inverse bind matrices (rig space -> joint space): the rigid inverse
+        ``[R^T, -R^T t]`` written out element by element (a general matrix inverse differs in
+        the last bits between numpy/LAPACK builds, and golden files hold these bytes)."""
+        w = self.rest_world()
+        rt = np.swapaxes(w[:, :3, :3], 1, 2)
+        t = w[:, :3, 3]
+        out = np.zeros_like(w)
+        out[:, :3, :3] = rt
+        out[:, :3, 3] = -(rt[:, :, 0] * t[:, 0, None] + rt[:, :, 1] * t[:, 1, None] + rt[:, :, 2] * t[:, 2, None])
+        out[:, 3, 3] = 1.0
+        return out
 
     def dof_index(self) -> dict[str, int]:
         return {d.name: i for i, d in enumerate(self.dofs)}

@@ -433,7 +433,7 @@ def test_plugin_is_registered(cli):
 @pytest.mark.blender
 @pytest.mark.parametrize("example", [
     pytest.param("phone_dial", marks=pytest.mark.xfail(strict=True, reason="issue 5/6: with the rebuilt bundled packages the synthesis passes still take discrete decisions (contact solves settling at the SDF's mid-plane of the 8 mm phone body where its gradient flips; clearing thresholds and the rounded correction frame in geometry.clear_interval) that float-level differences of the USD/FBX input flip")), "pestle_crush", "cup_pour",
-    pytest.param("camera_zoom", marks=pytest.mark.xfail(strict=True, reason="issue 5/6: with the rebuilt bundled packages the synthesis passes still take discrete decisions (contact solves settling at the SDF's mid-plane of the 8 mm phone body where its gradient flips; clearing thresholds and the rounded correction frame in geometry.clear_interval) that float-level differences of the USD/FBX input flip"))])
+    "camera_zoom"])
 def test_cross_format_agreement(blender_exe, tmp_path, cli, example):
     """An example as glb, fbx and usda converts to the same hand motion (within 1 mm) whatever the
     input and output formats, and each output carries that motion. Fails while the glTF path

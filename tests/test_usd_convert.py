@@ -22,7 +22,7 @@ from test_usd import usdskel_queries
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 UNSTABLE = pytest.mark.xfail(strict=True, reason="issue 5/6: with the rebuilt bundled packages the synthesis passes still take discrete decisions (contact solves settling at the SDF's mid-plane of the 8 mm phone body where its gradient flips; clearing thresholds and the rounded correction frame in geometry.clear_interval) that float-level differences of the USD/FBX input flip")
-CASES = [pytest.param("phone_dial", "m_yup", marks=UNSTABLE), pytest.param("camera_zoom", "m_yup", marks=UNSTABLE),
+CASES = [pytest.param("phone_dial", "m_yup", marks=UNSTABLE), ("camera_zoom", "m_yup"),
          ("cup_pour", "m_yup"), ("pestle_crush", "m_yup"), pytest.param("phone_dial", "cm_zup", marks=UNSTABLE),
          ("cup_pour", "cm_zup")]
 VARIANTS = {"m_yup": (".usda", {}), "cm_zup": (".usdc", dict(meters_per_unit=0.01, up_axis="Z",
@@ -135,7 +135,7 @@ def test_usd_conversion_is_deterministic(tmp_path, cli):
     assert outs[0] == outs[1]
 
 
-@pytest.mark.parametrize("example", [pytest.param("camera_zoom", marks=UNSTABLE), "cup_pour", "pestle_crush"])
+@pytest.mark.parametrize("example", ["camera_zoom", "cup_pour", "pestle_crush"])
 def test_usd_to_glb_and_glb_to_usd(tmp_path, cli, gltf_outputs, validator, node_clients, example):
     """Across formats: a USD input written as .glb, and a .glb input written as .usda, give the
     glTF path's hand; the object, its meshes and its animation come across, and both outputs

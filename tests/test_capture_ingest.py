@@ -212,7 +212,28 @@ def test_bundled_package_rebuilds(tmp_path):
     spec.loader.exec_module(mod)
     bundled = Path(__file__).resolve().parents[1] / "examples" / "packages" / "pestle.hopkg"
     assert bundled.is_file()
-    assert mod.build("pestle", tmp_path) == bundled.read_bytes()
+    rebuilt = tmp_path / "pestle.hopkg"
+    rebuilt.write_bytes(mod.build("pestle", tmp_path))
+    # the same package: every state, transition and offset, every array to float precision (the
+    # last bits follow the numpy / LAPACK build, so bytes are compared only on one machine:
+    # test_no_peeking)
+    a, b = package.load(bundled), package.load(rebuilt)
+    assert _close(a.meta, b.meta), "the rebuilt package's description differs from the bundled one"
+    assert sorted(a.arrays) == sorted(b.arrays)
+    for k in a.arrays:
+        assert a.arrays[k].shape == b.arrays[k].shape, k
+        np.testing.assert_allclose(b.arrays[k], a.arrays[k], rtol=0, atol=1e-6, err_msg=k)
+
+
+def _close(x, y, rel=1e-9) -> bool:
+    """JSON values equal, floats to ``rel``."""
+    if isinstance(x, dict):
+        return isinstance(y, dict) and set(x) == set(y) and all(_close(x[k], y[k], rel) for k in x)
+    if isinstance(x, list):
+        return isinstance(y, list) and len(x) == len(y) and all(_close(u, v, rel) for u, v in zip(x, y))
+    if isinstance(x, float) or isinstance(y, float):
+        return isinstance(x, (int, float)) and isinstance(y, (int, float)) and abs(x - y) <= rel * max(abs(x), abs(y), 1e-12)
+    return x == y
 
 
 # -- bad input -------------------------------------------------------------------------------------

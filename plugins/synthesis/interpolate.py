@@ -23,7 +23,8 @@ closing onto the frozen hand, e.g. with no observed transition for it) the hand 
 stays there (:func:`geometry.retreat`).
 
 Options (defaults): ``warp`` "sqrt" (equation (2)); "linear" gives plain linear interpolation
-(the naive baseline uses it); ``clear`` True.
+(the naive baseline uses it); ``clear`` True; ``ease`` 0.4 s (a frozen pose that differs from the
+next key moves to it over the pause's last ``ease`` seconds, eased in and out).
 """
 from __future__ import annotations
 
@@ -31,7 +32,7 @@ import numpy as np
 
 from .state import SynthState, replace
 
-DEFAULTS = {"warp": "sqrt", "clear": True}
+DEFAULTS = {"warp": "sqrt", "clear": True, "ease": 0.4}
 
 
 def eq2(phi0, phi1, t, warp: str = "sqrt") -> np.ndarray:
@@ -115,7 +116,12 @@ def interpolate(**options):
                         u = (times[f] - a.time) / max(b.time - a.time, 1e-12)
                         poses[f] = eq2(a.pose, b.pose, [u], opts["warp"])[0]
                     else:
-                        poses[f] = a.pose
+                        # a pause freezes the hand; where the next key differs from the frozen
+                        # pose (the retarget pass kept one of them out of the object) the change
+                        # is eased in over the pause's last ``ease`` seconds, not popped at the key
+                        span = min(float(opts["ease"]), b.time - a.time)
+                        u = np.clip((times[f] - (b.time - span)) / max(span, 1e-12), 0.0, 1.0)
+                        poses[f] = a.pose + (np.sin(0.5 * np.pi * u) ** 2) * (b.pose - a.pose)
         if opts["clear"]:
             poses = clear_free_intervals(state, poses, covered, keys)
         return replace(state, poses=poses)

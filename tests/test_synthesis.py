@@ -44,6 +44,16 @@ def test_interpolate_pass_eq2_between_contacts_and_freeze_in_pauses():
     # 2.5 lies in a pause between a transition end and the next start: freeze at the end's pose
 
 
+def test_a_frozen_pause_eases_into_a_different_next_key():
+    p1, p2 = np.full(26, 1.0), np.full(26, 3.0)
+    keys = [Key(2.0, "transition_end", p1), Key(3.0, "transition_start", p2)]
+    times = [2.0, 2.5, 2.6, 2.8, 2.9, 3.0]
+    st = interpolate()(_state(times, keys))  # eased over the pause's last 0.4 s, sin^2
+    np.testing.assert_allclose(st.poses[:, 0], [1.0, 1.0, 1.0, 2.0, 1.0 + 2.0 * np.sin(0.375 * np.pi) ** 2, 3.0])
+    st = interpolate(ease=0.0)(_state(times, keys))  # held to the key
+    np.testing.assert_allclose(st.poses[:, 0], [1.0, 1.0, 1.0, 1.0, 1.0, 3.0])
+
+
 # --- equation (3) ----------------------------------------------------------------------------------
 def test_eq3_closed_form_matches_a_direct_linear_solve():
     rng = np.random.default_rng(3)

@@ -43,6 +43,7 @@ HELD_OUT_SEED = 7
 def capture(work: Path, obj: str, demo: str, seed: int) -> Path:
     from hoconv_plugins.structured_light.recorder import record
     d = work / "captures" / f"{obj}_s{seed}"
+    d.parent.mkdir(parents=True, exist_ok=True)
     if not (d / "groundtruth" / "frames.npz").is_file():
         record(obj, demo, d, seed=seed, write_images=False, force=True, progress=False)
     return d

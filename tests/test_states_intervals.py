@@ -153,3 +153,21 @@ def test_hand_interval_times_use_the_frame_numbers():
     assert [(h["start"], h["end"]) for h in hs] == [(h["start"], h["end"]) for h in h0]
     hs = intervals.hand_intervals(x, [5.0], FPS, frames=frames, window=10.0)[0]
     assert abs(hs[0]["start"] - (frames[hs[0]["start_frame"]] - 5.0) / FPS) < 1e-6
+
+
+def test_replay_window_keeps_the_reach_before_a_grasp_and_not_jitter():
+    """The stored hand transition runs back over the wrist's reach towards the object (a pause
+    before the fingers close bridged), but a hand that holds still with tracking jitter adds
+    nothing."""
+    fps = 30.0
+    P = np.zeros((100, 3))
+    P[:20, 0] = 0.2
+    P[20:40, 0] = np.linspace(0.2, 0.0, 20)      # the reach: 0.3 m/s
+    hints = [[{"start_frame": 45, "end_frame": 55}]]  # the fingers close after a 5-frame pause
+    (lo, hi), = intervals.replay_windows(P, hints, [50.0], fps)
+    assert 17 <= lo <= 22 and hi == 55
+    jitter = np.random.default_rng(0).normal(0, 0.001, (100, 3))
+    assert intervals.replay_windows(jitter, hints, [50.0], fps) == [(45, 55)]
+    # within the interval window (1.5 s = 45 frames around the midpoint)
+    (lo, _), = intervals.replay_windows(P, hints, [80.0], fps)
+    assert lo == 35  # the reach is cut where the window opens (frame 35)

@@ -15,7 +15,11 @@ ground truth (:func:`transition_intervals`):
 * per object transition (midpoint ``m``): the intervals clipped to ``[m - WINDOW, m + WINDOW]``
   and to the halfway points to the neighbouring transitions' midpoints (what is left of at least
   ``MIN_LEN`` frames); start and end in seconds relative to ``m``; key poses: the interval's ends
-  and its fastest frame (offsets in frames within the interval).
+  and its fastest frame (offsets in frames within the interval);
+* the observed hand transition stored for replay (:func:`replay_windows`): the span of a
+  transition's hand intervals, widened over a reach before it and a withdrawal after it (the
+  wrist travelling more than ``REACH_DISTANCE`` in the object's frame at more than
+  ``REACH_SPEED``, which the finger PCA does not see), within the same window.
 """
 from __future__ import annotations
 
@@ -29,6 +33,9 @@ RAPID = 0.2          # a run of rapid change: speed above this fraction of the c
 EDGE = 0.1           # its ends: where the speed falls below this fraction of the run's own peak
 MIN_LEN = 3          # frames
 WINDOW = 1.5         # s: the hand intervals of a transition start / end at most this far from its midpoint
+REACH_SPEED = 0.03   # m/s: the wrist moving at least this fast in the object's frame ...
+REACH_DISTANCE = 0.03  # m: ... over at least this far is a reach (withdrawal) kept with the replay
+REACH_GAP = 0.3      # s: pauses of the wrist bridged inside a reach
 
 
 def pca(angles: np.ndarray, k: int = 3):
@@ -97,8 +104,7 @@ def hand_intervals(proj: np.ndarray, midpoints: list[float], fps: float, *, wind
     out = []
     for k, m in enumerate(mids):
         fm = float(np.interp(m, np.arange(T), fr))
-        lo = max(m - window * fps, 0.5 * (mids[k - 1] + m) if k else -np.inf, 0.0)
-        hi = min(m + window * fps, 0.5 * (m + mids[k + 1]) if k + 1 < len(mids) else np.inf, T - 1.0)
+        lo, hi = _bounds(k, mids, fps, T, window)
         sel = []
         for a, b in runs:
             a2, b2 = max(a, int(np.ceil(lo))), min(b, int(np.floor(hi)))
@@ -110,6 +116,58 @@ def hand_intervals(proj: np.ndarray, midpoints: list[float], fps: float, *, wind
                         "key_poses": sorted({0, int(peak - a2), int(b2 - a2)})})
         out.append(sel)
     return out
+
+
+def _bounds(k: int, mids: list[float], fps: float, T: int, window: float = WINDOW) -> tuple[float, float]:
+    m = mids[k]
+    lo = max(m - window * fps, 0.5 * (mids[k - 1] + m) if k else -np.inf, 0.0)
+    hi = min(m + window * fps, 0.5 * (m + mids[k + 1]) if k + 1 < len(mids) else np.inf, T - 1.0)
+    return lo, hi
+
+
+def replay_windows(wrist_pos, hand_ints: list[list[dict]], midpoints: list[float], fps: float, frames=None,
+                   *, speed: float = REACH_SPEED, distance: float = REACH_DISTANCE,
+                   gap: float = REACH_GAP) -> list[tuple[int, int]]:
+    """Per transition, the rows ``[lo, hi]`` (inclusive) of the observed hand transition kept for
+    replay: its hand intervals' span (``mid +- fps`` without any), widened backwards over a reach
+    and forwards over a withdrawal: while the wrist (``wrist_pos (T, 3)``, object frame, metres;
+    Gaussian-smoothed) moves faster than ``speed`` (m/s), across pauses of up to ``gap`` seconds
+    (the hand settles before the fingers close), kept only if it travels more than ``distance``
+    (tracking jitter of a hand that holds the object does not), within the window of
+    :func:`hand_intervals`."""
+    P = np.asarray(wrist_pos, np.float64)
+    T = len(P)
+    fr = np.arange(T, dtype=np.float64) if frames is None else np.asarray(frames, np.float64)
+    if T > 3:
+        P = ndimage.gaussian_filter1d(P, SMOOTH, axis=0, mode="nearest")
+    v = np.linalg.norm(np.gradient(P, fr, axis=0), axis=1) * fps if T > 1 else np.zeros(T)
+    mids = [float(m) for m in midpoints]
+    out = []
+    for k, (m, hs) in enumerate(zip(mids, hand_ints)):
+        blo, bhi = _bounds(k, mids, fps, T)
+        lo = min([h["start_frame"] for h in hs], default=int(m - fps))
+        hi = max([h["end_frame"] for h in hs], default=int(m + fps))
+        lo, hi = int(max(lo, np.ceil(blo))), int(min(hi, np.floor(bhi)))
+        lo = _reach(v, P, lo, -1, int(np.ceil(blo)), speed, distance, int(round(gap * fps)))
+        hi = _reach(v, P, hi, +1, int(np.floor(bhi)), speed, distance, int(round(gap * fps)))
+        out.append((lo, hi))
+    return out
+
+
+def _reach(v, P, start: int, step: int, bound: int, speed: float, distance: float, gap: int) -> int:
+    """From row ``start`` in direction ``step`` (not past ``bound``): the last row of wrist speed
+    ``v`` above ``speed``, pauses of up to ``gap`` rows bridged; ``start`` unless the wrist
+    ``P`` there lies more than ``distance`` from where it is at ``start``."""
+    last, j, idle = start, start + step, 0
+    while (j - bound) * step <= 0 and 0 <= j < len(v):
+        if v[j] > speed:
+            last, idle = j, 0
+        else:
+            idle += 1
+            if idle > gap:
+                break
+        j += step
+    return last if np.linalg.norm(P[last] - P[start]) > distance else start
 
 
 def transition_intervals(angles: np.ndarray, midpoints: list[float], fps: float, frames=None):

@@ -251,11 +251,11 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
         arrays[f"prior/{sname}/wrist"] = _r(wrist_obj[ks])
         arrays[f"prior/{sname}/joints"] = _r(joints_obj[ks])
     meta_trans = []
-    for k, (tr, mi, hs) in enumerate(zip(seg["transitions"], mid_idx, hints)):
-        lo = min([h["start_frame"] for h in hs], default=int(mi - cap.fps))
-        hi = max([h["end_frame"] for h in hs], default=int(mi + cap.fps))
-        lo, hi = max(0, lo), min(T - 1, hi)
-        ks = np.arange(lo, hi + 1)
+    # the observed hand transitions kept for replay: the hand intervals with the reach before and
+    # the withdrawal after them (the wrist travelling in the object's frame)
+    windows = intervals.replay_windows(wrist_obj[:, :3, 3], hints, mid_idx, cap.fps, frames=frames)
+    for k, (tr, (lo, hi), hs) in enumerate(zip(seg["transitions"], windows, hints)):
+        ks = np.arange(max(0, lo), min(T - 1, hi) + 1)
         arrays[f"transition/{k}/times"] = _r((frames[ks] - tr["midpoint"]) / cap.fps)
         arrays[f"transition/{k}/angles"] = _r(angles[ks])
         arrays[f"transition/{k}/wrist"] = _r(wrist_obj[ks])

@@ -19,7 +19,8 @@ within float noise, for the same animation written to glTF, USD or FBX):
 An unreachable contact is an error, or with ``allow_unreachable`` a warning keeping the best pose.
 
 (b) **Transition key frames**: each object transition of the animation is matched with the
-package's transition between the same states; the observed hand interval is placed around the
+package's transition between the same states; the observed hand interval (with the reach before
+it and the withdrawal after it that the package stores with it) is placed around the
 animation's own transition midpoint at the package's offsets, stretched by the ratio of the
 animation's transition duration to the observed one (``stretch`` = 1 keeps the offsets exactly),
 giving a segment (the replay, refined by the blend pass) with key frames at its start and end.
@@ -159,8 +160,11 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
             warnings.append(f"package transition {k} has no observed hand arrays")
             continue
         rel = np.asarray(a[f"transition/{k}/times"], np.float64)
-        hi = pt.get("hand_intervals") or [{"start": float(rel[0]), "end": float(rel[-1])}]
-        lo_r, hi_r = min(h["start"] for h in hi), max(h["end"] for h in hi)
+        # the whole observed hand transition: its hand intervals and, where the package holds them,
+        # the reach before and the withdrawal after (stored around the intervals)
+        hi = pt.get("hand_intervals") or []
+        lo_r = min([h["start"] for h in hi] + [float(rel[0])])
+        hi_r = max([h["end"] for h in hi] + [float(rel[-1])])
         sel = (rel >= lo_r - 1e-9) & (rel <= hi_r + 1e-9)
         if sel.sum() < 2:
             continue

@@ -212,3 +212,39 @@ def test_demonstrations_move_like_a_hand(object_id, demo):
     joints = np.stack([d.hand.pose(f.wrist, f.angles)[:, :3, 3] for f in map(d.frame, range(d.n_frames))])
     step = np.linalg.norm(np.diff(joints, axis=0), axis=-1).max()
     assert step < 0.040, f"{object_id}: a joint moves {step * 1000:.1f} mm in one frame"
+
+
+@pytest.mark.parametrize("object_id,demo", [(o, n) for o, dd in demos.DEMOS.items() for n in dd])
+def test_hand_skin_stays_out_of_the_object(object_id, demo):
+    """Every 2nd frame of every bundled demo (seed 0): no skin vertex of the hand is more than 2.5 mm
+    inside the object (the phone's thumb used to run through the 8 mm body, 4 mm deep; a grip's
+    palm or finger pad pressed ~2 mm into the object, as the cup's withdrawal brushes it, is skin
+    giving way, not a hand through the object)."""
+    d = demos.get_demo(object_id, demo, 0)
+    worst = 0.0, None
+    for i in range(0, d.n_frames, 2):
+        f = d.frame(i)
+        v, _ = d.hand.surface(d.hand.pose(f.wrist, f.angles))
+        depth = -float(d.sdf(v, f.object_pose, f.articulations).min())
+        worst = max(worst, (depth, (i, f.phase)), key=lambda w: w[0])
+    assert worst[0] <= 0.0025, f"{object_id}: the hand is {worst[0] * 1000:.1f} mm inside at {worst[1]}"
+
+
+def test_phone_hand_skin_stays_out_at_another_seed():
+    """The phone demonstration at seed 3, every 2nd frame: no skin vertex of the hand more than 2 mm
+    inside the phone (the thumb used to go through the swinging display in flip_open 3.7 mm deep, and
+    the regrip's index through it in push_close), and every pressed key / pushed named site under
+    the thumb's tip within 1 mm."""
+    d = demos.get_demo("phone", "open-dial-close", 3)
+    worst = 0.0, None
+    for i in range(0, d.n_frames, 2):
+        f = d.frame(i)
+        jw = d.hand.pose(f.wrist, f.angles)
+        v, _ = d.hand.surface(jw)
+        depth = -float(d.sdf(v, f.object_pose, f.articulations).min())
+        worst = max(worst, (depth, (i, f.phase)), key=lambda w: w[0])
+        for finger, target, kind in f.contacts:
+            if target in d.obj.sites:  # keys, display_edge ("display_screen" is no named site)
+                p, _ = d.obj.site_world(target, f.object_pose, f.articulations)
+                assert np.linalg.norm(jw[JOINT_INDEX[f"{finger}_tip"], :3, 3] - p) < 0.001, (i, f.phase, target)
+    assert worst[0] <= 0.002, f"the hand is {worst[0] * 1000:.1f} mm inside the phone at {worst[1]}"

@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 
-from hoconv.hand import FINGERS, JOINT_INDEX
+from hoconv.hand import FINGERS, JOINT_INDEX, finger_chain
 
-from .demonstrator import Demonstrator, FingerChain, finger_dofs
+from .demonstrator import Demonstrator, FingerChain, _rot, finger_dofs
 
 
 class ObjectSDF:
@@ -141,9 +141,90 @@ def resolve_tips(hand: Demonstrator, sdf: ObjectSDF, wrist, angles, pose, values
     return angles
 
 
+class FingerSkin:
+    """Fast forward kinematics of one finger's skin for a fixed wrist: every ``stride``-th vertex
+    of the finger's three segments, its tip joint and tip skin normal, for the finger's 4 angles."""
+
+    def __init__(self, hand: Demonstrator, wrist, finger: str, stride: int = 3):
+        self.chain = FingerChain(hand, wrist, finger)
+        chain = finger_chain(finger)
+        dof_joints = chain[:3] if finger == "thumb" else chain[1:4]
+        inv = hand.rig.inverse_binds()
+        self.local = []
+        for j in dof_joints:
+            sel = np.flatnonzero(hand.vertex_joint == JOINT_INDEX[j])[::stride]
+            m = inv[JOINT_INDEX[j]]
+            self.local.append(hand.vertices[sel] @ m[:3, :3].T + m[:3, 3])
+
+    def __call__(self, x):
+        """(tip (3,), tip normal (3,), skin vertices (V, 3)) in world for angles ``x (4,)``."""
+        c = self.chain
+        m = c.base.copy()
+        rots = [_rot(c.axes[0], x[0]) @ _rot(c.axes[1], x[1]), _rot(c.axes[2], x[2]), _rot(c.axes[3], x[3])]
+        verts = []
+        for rest, r, loc_v in zip(c.rest, rots, self.local):
+            loc = rest.copy()
+            loc[:3, :3] = rest[:3, :3] @ r
+            m = m @ loc
+            verts.append(loc_v @ m[:3, :3].T + m[:3, 3])
+        return m[:3, :3] @ c.tip_t + m[:3, 3], m[:3, :3] @ c.tip_r @ c.n_local, np.vstack(verts)
+
+
+def solve_finger_clear(hand: Demonstrator, sdf: ObjectSDF, wrist, angles, finger: str, target, normal,
+                       pose, values=None, *, starts=None, normal_weight: float = 0.004,
+                       prior_weight: float = 0.002, pen_weight: float = 3.0, allow: float = 0.0005,
+                       stride: int = 3, refine: bool = True, allow_distal: float | None = None,
+                       tip_weight: float = 1.0):
+    """Like :func:`demonstrator.solve_finger` (tip on ``target``, pad against ``normal``) but with
+    the finger's skin kept out of the object: a residual ``pen_weight * max(0, -sd - allow)`` per
+    (sub-sampled) skin vertex. The solve is started from ``angles`` and from each of ``starts``
+    (finger 4-vectors; an LM started inside a thin slab stays there), the best is kept; with
+    ``refine`` a second solve with a weak prior follows; ``tip_weight`` < 1 makes the target a
+    preference (a finger in transit) rather than a contact. Returns (angles, tip residual, depth)."""
+    from scipy.optimize import least_squares
+
+    angles = np.array(angles, dtype=np.float64)
+    idx = finger_dofs(finger)
+    rig = hand.rig
+    skin = FingerSkin(hand, wrist, finger, stride)
+    lo = np.array([rig.dofs[k].lower for k in idx])
+    hi = np.array([rig.dofs[k].upper for k in idx])
+    target = np.asarray(target, dtype=np.float64)
+    nrm = None if normal is None else np.asarray(normal, dtype=np.float64)
+    # per-vertex allowance: the distal segment (the pad pressing the target) may sink in further
+    allow_v = np.full(sum(len(v) for v in skin.local), allow)
+    if allow_distal is not None:
+        allow_v[-len(skin.local[-1]):] = allow_distal
+
+    def solve(x0, pw, nw):
+        x0 = np.clip(x0, lo + 1e-6, hi - 1e-6)
+
+        def res(x):
+            p, n, v = skin(x)
+            r = [tip_weight * (p - target)]
+            if nw:
+                r.append(nw * (n + nrm))
+            r.append(pw * (x - x0))
+            r.append(pen_weight * np.maximum(0.0, -sdf(v, pose, values) - allow_v))
+            return np.concatenate(r)
+
+        sol = least_squares(res, x0, bounds=(lo, hi), xtol=1e-10, ftol=1e-10, gtol=1e-10, max_nfev=200,
+                            diff_step=1e-4)
+        return sol.x, float(sol.cost)
+
+    cands = [angles[idx]] + [np.asarray(s, dtype=np.float64) for s in (starts or ())]
+    best = min((solve(x0, prior_weight, normal_weight if nrm is not None else 0.0) for x0 in cands),
+               key=lambda r: r[1])[0]
+    if refine:
+        best = solve(best, 1e-4, 0.0)[0]
+    angles[idx] = best
+    p, _, v = skin(best)
+    return angles, float(np.linalg.norm(p - target)), float(-sdf(v, pose, values).min())
+
+
 def tip_positions(joint_world) -> np.ndarray:
     """(5, 3) fingertip joint positions (thumb .. little)."""
     return np.stack([joint_world[JOINT_INDEX[f"{f}_tip"], :3, 3] for f in FINGERS])
 
 
-__all__ = ["ObjectSDF", "close_finger", "seat_palm", "tip_positions", "finger_vertices", "FingerChain"]
+__all__ = ["ObjectSDF", "FingerSkin", "solve_finger_clear", "close_finger", "seat_palm", "tip_positions", "finger_vertices", "FingerChain"]

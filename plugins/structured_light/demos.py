@@ -25,7 +25,7 @@ from hoconv.hand import FINGERS, JOINT_INDEX
 from hoconv_plugins.objects import get_object
 from hoconv_plugins.objects.objects import KEY_NODE, PHONE_OPEN
 
-from .contact import ObjectSDF, close_finger, resolve_tips, seat_palm
+from .contact import FingerSkin, ObjectSDF, close_finger, resolve_tips, seat_palm, solve_finger_clear
 from .demonstrator import demonstrator, finger_dofs, solve_finger
 
 FPS = 30.0
@@ -176,11 +176,36 @@ class Demo:
 # ---------------------------------------------------------------------------------------------
 # phone: open-dial-close
 # ---------------------------------------------------------------------------------------------
-#: dialling grip: wrist in the phone frame (found by optimising the thumb's reach over the keypad)
-PHONE_GRIP = np.array([[-0.9715, -0.0030, 0.2370, -0.0145], [0.0043, -1.0, 0.0050, -0.0091],
-                       [0.2369, 0.0059, 0.9715, 0.1242], [0.0, 0.0, 0.0, 1.0]])
-PHONE_REGRIP = 0.055  # the phone slides this far into the hand before the thumb closes it
+#: dialling grip: wrist in the phone frame. A one-handed flip-phone grip: the palm stands against
+#: the phone's right (+x) side edge, the index..little fingers curl under its back, the thumb's root
+#: sits beside the side edge above the back so the thumb comes over the keypad. Found by optimising
+#: the wrist jointly with collision-free thumb poses on every key (tip on the key and 9 mm above
+#: it), on the display edge over the first push and on the open display (after the regrip), with
+#: the thumb's, palm's and straight fingers' skin kept out of the phone and the palm touching it.
+PHONE_GRIP = np.array([[0.2051, 0.9281, 0.3108, 0.0675], [-0.9289, 0.2847, -0.2368, -0.0382],
+                       [-0.3083, -0.2402, 0.9205, 0.0745], [0.0, 0.0, 0.0, 1.0]])
+PHONE_REGRIP = 0.046  # the phone slides this far into the hand before the thumb closes it
+#: thumb start poses for the collision-aware press solves (flex, abduct, mcp, ip): a grid over
+#: the thumb's range; the solve starts from the collision-free ones nearest to the target
+_THUMB_STARTS = np.array([(a, b, c, e) for a in np.linspace(-0.5, 1.0, 4) for b in np.linspace(-0.7, 0.9, 5)
+                          for c in np.linspace(-0.3, 1.1, 3) for e in np.linspace(-0.35, 1.4, 3)])
+#: collision term of the thumb solves: skin (every 2nd vertex) at most ~0.8 mm into the phone
+_CLEAR = {"pen_weight": 10.0, "allow": 0.0008, "stride": 2}
 DIAL = ("1", "2", "3", "4", "5", "6", "7", "8", "9", "0")
+#: the hand adjusts on the phone while dialling: wrist shift (mm, phone frame, applied to the
+#: seated grip) per key. From the fixed grip the keys near the thumb's root (6, 9) and key 3 are out
+#: of the collision-free reach of the thumb and the far key 1 is at its edge; the shifts (found by a
+#: small search: the smallest shift whose collision-aware solve puts the tip within ~0.5 mm of the
+#: key and 9 mm above it, with the thumb's skin <= 0.8 mm and the rest of the hand out of the phone)
+#: are blended in with minjerk through each key's approach.
+_DIAL_SHIFT = {"1": (-2.0, 1.0, -2.0), "2": (3.0, -1.0, 1.0), "3": (3.0, -1.0, 1.0), "4": (5.0, -2.0, 2.0),
+               "5": (5.0, -2.0, 2.0), "6": (5.0, -2.0, 2.0), "7": (5.0, -2.0, 2.0), "8": (5.0, -2.0, 2.0),
+               "9": (5.0, -2.0, 2.0), "0": (5.0, -2.0, 2.0)}
+#: wrist shift (mm) at the knots of the opening push (hinge 0 .. push_max, evenly spaced), for
+#: the same reason: the thumb follows the rising display edge
+_PUSH_SHIFT = ((0.0, 0.0, 0.0), (3.0, -1.0, 1.0), (1.5, 1.0, -0.5), (0.75, 2.0, -1.25), (0.0, 3.0, -2.0))
+#: hinge values the holding fingers are closed against (the display sweeps past the grip)
+_SWEEP = [{"hinge": float(h)} for h in np.linspace(0.0, PHONE_OPEN, 16)]
 
 
 class OpenDialClose(Demo):
@@ -194,13 +219,21 @@ class OpenDialClose(Demo):
         base = np.zeros(20)
         base[[5, 9, 13, 17]] = [0.10, 0.0, -0.06, -0.16]       # finger spread
         base += r.normal(0, 0.02, 20) * (np.arange(20) % 4 != 1)
+        # the index lies along the phone's back edge: it starts slightly extended so that it closes
+        # onto the phone instead of starting inside it
+        base[4] -= 0.30
         rel_a = PHONE_GRIP.copy()
         rel_b = PHONE_GRIP.copy()
         rel_b[2, 3] -= PHONE_REGRIP
         holders = ("index", "middle", "ring", "little")
-        self.rel_a, self.ang_a = self._grip(rel_a, base, holders, {"hinge": 0.0})
-        self.rel_b, self.ang_b = self._grip(rel_b, base, holders, [{"hinge": PHONE_OPEN}, {"hinge": 0.0}])
         self.base = base
+        self._holders = holders
+        rel_a = seat_palm(self.hand, self.sdf, rel_a, base, np.eye(4), {"hinge": 0.0})
+        rel_b = seat_palm(self.hand, self.sdf, rel_b, base, np.eye(4), {"hinge": PHONE_OPEN})
+        self.rel_a, self.ang_a = rel_a, self._close_holders(rel_a)
+        self.rel_b, self.ang_b = rel_b, self._close_holders(rel_b)
+        self._press_memo = {}
+        self._shift_memo = {}
         self._rest_thumb = self._choose_rest_thumb()
         # world placement: keypad end towards the demonstrator, face up tilted towards them
         R = _rot([0, 1, 0], np.pi + r.normal(0, 0.08)) @ _rot([1, 0, 0], np.radians(-20 + r.normal(0, 3)))
@@ -225,6 +258,158 @@ class OpenDialClose(Demo):
         tl.add("fall_closed", self._jit(0.25))
         tl.add("settle", self._jit(0.5))
 
+    def _press(self, wrist, angles, finger, point, normal, lift=0.0, values=None, seed=None, tip_weight=1.0):
+        """Collision-aware press: the thumb's tip on ``point + lift * normal`` with its skin out of
+        the phone at articulation ``values`` (default: the phone open). Solved in the phone frame
+        and memoised there (the grip is rigid, so the world pose and tremor do not change it).
+        With ``seed`` (thumb 4-vector(s)) only those starts are refined (poses along a motion)."""
+        values = {"hinge": PHONE_OPEN} if values is None else values
+        pose = self._pose
+        inv = np.linalg.inv(pose)
+        rel = inv @ wrist
+        target = inv[:3, :3] @ (np.asarray(point) + lift * np.asarray(normal)) + inv[:3, 3]
+        nrm = inv[:3, :3] @ np.asarray(normal)
+        idx = finger_dofs(finger)
+        def q(x):  # rounded, and -0.0 -> 0.0 (tobytes tells them apart)
+            return (np.round(np.asarray(x, dtype=np.float64), 7) + 0.0).tobytes()
+
+        key = (finger, q(rel), q(target), q(nrm), q(np.delete(angles, idx)), q(values["hinge"]),
+               None if seed is None else q(seed), tip_weight)
+        hit = self._press_memo.get(key)
+        if hit is None:
+            eye = np.eye(4)
+            depth = np.inf
+            if seed is not None:
+                # a pose along a continuous motion: refine the interpolated knot solves
+                a, _, depth = solve_finger_clear(self.hand, self.sdf, rel, angles, finger, target, nrm, eye,
+                                                 values, starts=list(np.atleast_2d(seed)),
+                                                 tip_weight=tip_weight, **_CLEAR)
+            if depth > 0.0011:  # no seed, or the refine got caught in the skin: multi-start solve
+                skin = FingerSkin(self.hand, rel, finger, 4)
+                cand = [skin(x) for x in _THUMB_STARTS]
+                pts = np.stack([c[2] for c in cand])
+                sd = self.sdf(pts.reshape(-1, 3), eye, values).reshape(len(cand), -1).min(axis=1)
+                dist = np.array([np.linalg.norm(c[0] - target) for c in cand])
+                order = np.argsort(dist + (sd < 0.001))
+                starts = [_THUMB_STARTS[k] for k in order[:3]]
+                if seed is not None:
+                    starts += list(np.atleast_2d(seed))
+                b, _, d2 = solve_finger_clear(self.hand, self.sdf, rel, angles, finger, target, nrm, eye, values,
+                                              starts=starts, tip_weight=tip_weight, **_CLEAR)
+                if d2 < depth:
+                    a = b
+            hit = self._press_memo[key] = a[idx]
+        out = np.array(angles, dtype=np.float64)
+        out[idx] = hit
+        return out
+
+    def _close_holders(self, rel, clearance=0.0003):
+        """The holding fingers closed onto the phone from ``self.base`` for the wrist ``rel`` (phone
+        frame), clear of it over the display's whole sweep; a finger that already touches at the
+        base pose is first opened further (the display swings past the index's root)."""
+        ang = self.base.copy()
+        for f in self._holders:
+            for start in (0.0, -0.1, -0.2, -0.3, -0.45, -0.6):
+                a, _, dm = close_finger(self.hand, self.sdf, rel, ang, f, np.eye(4), _SWEEP,
+                                        clearance=clearance, start=start)
+                if dm >= clearance:
+                    break
+            ang = a
+        return ang
+
+    def _shifted(self, shift_mm):
+        """The dialling grip with the wrist shifted by ``shift_mm`` (phone frame): (rel, angles) with
+        the holding fingers re-closed onto the phone (over the display's sweep). Memoised."""
+        key = tuple(float(v) for v in shift_mm)
+        hit = self._shift_memo.get(key)
+        if hit is None:
+            if not any(key):
+                hit = (self.rel_a, self.ang_a)
+            else:
+                rel = _T(np.asarray(key) * 1e-3) @ self.rel_a
+                hit = (rel, self._close_holders(rel))
+            self._shift_memo[key] = hit
+        return hit
+
+    def _grip_blend(self, a, b, u):
+        """(rel, angles) between two grips ``a``, ``b`` (each (rel, angles)) at fraction ``u``."""
+        if u <= 0.0:
+            return a
+        if u >= 1.0:
+            return b
+        return pose_lerp(a[0], b[0], u), _blend(a[1], b[1], u)
+
+    def _push_grip(self, hinge):
+        """(rel, angles) of the hand while the thumb pushes the display open to ``hinge``."""
+        u = float(np.clip(hinge / self.push_max, 0.0, 1.0)) * (len(_PUSH_SHIFT) - 1)
+        j = min(int(np.floor(u)), len(_PUSH_SHIFT) - 2)
+        return self._grip_blend(self._shifted(_PUSH_SHIFT[j]), self._shifted(_PUSH_SHIFT[j + 1]), u - j)
+
+    def _push(self, grip, site, hinge, lo, hi, knots=5):
+        """Thumb pushing ``site(h) -> (point, normal)`` at hinge ``hinge`` in [lo, hi] with the hand
+        at ``grip(h) -> (rel, angles)``: solved at ``knots`` fixed hinge values (full multi-start
+        solves, memoised), then refined from the interpolation of the two knots around ``hinge``.
+        Returns the frame's (rel, angles)."""
+        pose = self._pose
+        hs = np.linspace(lo, hi, knots)
+        idx = finger_dofs("thumb")
+        sols = []
+        for hk in hs:
+            p, n = site(hk)
+            rel, ang = grip(hk)
+            sols.append(self._press(pose @ rel, ang, "thumb", p, n, values={"hinge": float(hk)})[idx])
+        u = float(np.clip((hinge - lo) / (hi - lo), 0.0, 1.0)) * (knots - 1)
+        j = min(int(np.floor(u)), knots - 2)
+        seed = _blend(sols[j], sols[j + 1], u - j)
+        p, n = site(hinge)
+        rel, ang = grip(hinge)
+        return rel, self._press(pose @ rel, ang, "thumb", p, n, values={"hinge": float(hinge)}, seed=seed)
+
+    def _flip(self, s, knots=9):
+        """Thumb while the display swings open (flip_open at fraction ``s``): from the end of the
+        push to above key 1, the wrist moving from the push's last shift to key 1's; solved
+        collision-aware against the display at its current hinge, the tip along the straight line
+        (phone frame) between the two ends, at ``knots`` fractions and refined per frame from
+        their interpolation. Returns (rel, angles, hinge)."""
+        pose = self._pose
+        idx = finger_dofs("thumb")
+        hinge_of = lambda v: self.push_max + (PHONE_OPEN - self.push_max) * minjerk(v)
+        g0 = self._shifted(_PUSH_SHIFT[-1])
+        g1 = self._shifted(_DIAL_SHIFT[DIAL[0]])
+        e, en = self.obj.site_world("display_edge", np.eye(4), {"hinge": self.push_max})
+        k1, kn = self.obj.site_world(KEY_NODE[DIAL[0]], np.eye(4))
+        k1 = k1 + 0.006 * kn
+        a0 = self._press(pose @ g0[0], g0[1], "thumb", pose[:3, :3] @ e + pose[:3, 3], pose[:3, :3] @ en,
+                         values={"hinge": self.push_max})
+        a1 = self._press(pose @ g1[0], g1[1], "thumb", pose[:3, :3] @ k1 + pose[:3, 3], pose[:3, :3] @ kn)
+
+        def target(v):
+            u = minjerk(v)
+            p = e + (k1 - e) * u
+            n = en + (kn - en) * u
+            return pose[:3, :3] @ p + pose[:3, 3], pose[:3, :3] @ (n / np.linalg.norm(n))
+
+        ss = np.linspace(0.0, 1.0, knots)
+        sols = [a0[idx]]
+        for v in ss[1:-1]:
+            g = self._grip_blend(g0, g1, minjerk(v))
+            p, n = target(v)
+            sols.append(self._press(pose @ g[0], g[1], "thumb", p, n, values={"hinge": float(hinge_of(v))},
+                                    seed=_blend(a0[idx], a1[idx], minjerk(v)), tip_weight=0.2)[idx])
+        sols.append(a1[idx])
+        rel, ang = self._grip_blend(g0, g1, minjerk(s))
+        hinge = float(hinge_of(s))
+        if s <= 0.0 or s >= 1.0:
+            out = np.array(ang, dtype=np.float64)
+            out[idx] = sols[0] if s <= 0.0 else sols[-1]
+            return rel, out, hinge
+        u = s * (knots - 1)
+        j = min(int(np.floor(u)), knots - 2)
+        seed = np.stack([_blend(sols[j], sols[j + 1], u - j), sols[j], sols[j + 1]])
+        p, n = target(s)
+        return rel, self._press(pose @ rel, ang, "thumb", p, n, values={"hinge": hinge}, seed=seed,
+                                tip_weight=0.2), hinge
+
     def _thumb_rest(self, wrist, angles):
         a = angles.copy()
         a[finger_dofs("thumb")] = self._rest_thumb
@@ -246,7 +431,8 @@ class OpenDialClose(Demo):
                         jw = self.hand.pose(rel, a)
                         v, _ = self.hand.surface(jw)
                         pts = np.vstack([self.hand.segment_vertices(v, sname) for sname in
-                                         ("thumb_proximal", "thumb_distal")] + [jw[tip, :3, 3][None]])
+                                         ("thumb_metacarpal", "thumb_proximal", "thumb_distal")]
+                                        + [jw[tip, :3, 3][None]])
                         for h in np.linspace(0, PHONE_OPEN, 7):
                             d = min(d, float(self.sdf(pts, np.eye(4), {"hinge": h}).min()))
                     if d > bd:
@@ -259,13 +445,29 @@ class OpenDialClose(Demo):
     def _evaluate(self, i, t, name, s, data):
         obj = self.obj
         pose = self.P0 @ self.tremor(t)
+        self._pose = pose
         hinge = 0.0
         contacts = ()
+        grip = None  # (rel, angles) of the thumb solves when they differ from the frame's
         if name in ("hold", "reach_edge"):
             rel, ang = self.rel_a, self.ang_a
-        elif name in ("push_open", "flip_open") or name.startswith(("approach", "press", "hold_", "release")) \
-                or name == "thumb_rest":
-            rel, ang = self.rel_a, self.ang_a
+        elif name == "push_open":
+            rel, ang = self._push_grip(self.push_max * minjerk(s))
+        elif name == "flip_open":
+            rel, ang = self._grip_blend(self._shifted(_PUSH_SHIFT[-1]), self._shifted(_DIAL_SHIFT[DIAL[0]]),
+                                        minjerk(s))
+        elif name.startswith(("approach", "press", "hold_", "release")):
+            k = name.split("_")[1]
+            grip = self._shifted(_DIAL_SHIFT[k])
+            if name.startswith("approach"):
+                j = DIAL.index(k)
+                prev = self._shifted(_DIAL_SHIFT[DIAL[j - 1]] if j else _DIAL_SHIFT[k])
+                rel, ang = self._grip_blend(prev, grip, minjerk(s))
+            else:
+                rel, ang = grip
+        elif name == "thumb_rest":
+            grip = self._shifted(_DIAL_SHIFT[DIAL[-1]])
+            rel, ang = self._grip_blend(grip, (self.rel_a, self.ang_a), minjerk(s))
         elif name == "regrip":
             # the phone slides into the hand between the two seated grips; the fingers ease off it
             # on the way (re-seating and re-closing every frame jumped 5 cm where the seat search
@@ -289,30 +491,28 @@ class OpenDialClose(Demo):
             ang = rest
         elif name == "reach_edge":
             p, n = edge(0.0)
-            lifted = self._press(wrist, ang, "thumb", p, n, lift=0.010)
+            closed = {"hinge": 0.0}
+            lifted = self._press(wrist, ang, "thumb", p, n, lift=0.010, values=closed)
             if s < 0.6:
                 ang = _blend(rest, lifted, minjerk(s / 0.6))
             else:
-                ang = _blend(lifted, self._press(wrist, ang, "thumb", p, n), minjerk((s - 0.6) / 0.4))
+                ang = _blend(lifted, self._press(wrist, ang, "thumb", p, n, values=closed),
+                             minjerk((s - 0.6) / 0.4))
         elif name == "push_open":
             hinge = self.push_max * minjerk(s)
-            p, n = edge(hinge)
-            ang = self._press(wrist, ang, "thumb", p, n)
+            rel, ang = self._push(self._push_grip, edge, hinge, 0.0, self.push_max)
             contacts = (("thumb", "display_edge", "push"),)
         elif name == "flip_open":
-            hinge = self.push_max + (PHONE_OPEN - self.push_max) * minjerk(s)
-            p, n = edge(self.push_max)
-            k1, n1 = self._key(pose, DIAL[0])
-            ang = _blend(self._press(wrist, ang, "thumb", p, n),
-                         self._press(wrist, ang, "thumb", k1, n1, lift=0.006), minjerk(s))
+            rel, ang, hinge = self._flip(s)
         elif name.startswith(("approach", "press", "hold_", "release")):
             hinge = PHONE_OPEN
             k = name.split("_")[1]
             p, n = self._key(pose, k)
-            up = self._press(wrist, ang, "thumb", p, n, lift=0.009)
-            down = self._press(wrist, ang, "thumb", p, n)
+            gw, ga = pose @ grip[0], grip[1]
+            up = _thumb_into(ang, self._press(gw, ga, "thumb", p, n, lift=0.009))
+            down = _thumb_into(ang, self._press(gw, ga, "thumb", p, n))
             if name.startswith("approach"):
-                prev = self._previous_thumb(wrist, ang, pose, k)
+                prev = _thumb_into(ang, self._previous_thumb(pose, k))
                 ang = _blend(prev, up, minjerk(s))
             elif name.startswith("press"):
                 ang = _blend(up, down, minjerk(s))
@@ -326,7 +526,8 @@ class OpenDialClose(Demo):
         elif name == "thumb_rest":
             hinge = PHONE_OPEN
             p, n = self._key(pose, DIAL[-1])
-            ang = _blend(self._press(wrist, ang, "thumb", p, n, lift=0.009), rest, minjerk(s))
+            ang = _blend(_thumb_into(ang, self._press(pose @ grip[0], grip[1], "thumb", p, n, lift=0.009)),
+                         rest, minjerk(s))
         elif name == "regrip":
             hinge = PHONE_OPEN
             ang = self._thumb_rest(wrist, ang)
@@ -336,32 +537,43 @@ class OpenDialClose(Demo):
             ang = _blend(rest, self._press(wrist, ang, "thumb", p, n), minjerk(s))
         elif name == "push_close":
             hinge = PHONE_OPEN + (2.1 - PHONE_OPEN) * minjerk(s)
-            p, n = screen_point(hinge)
-            ang = self._press(wrist, ang, "thumb", p, n)
+            rel, ang = self._push(lambda h: (self.rel_b, self.ang_b), screen_point, hinge, PHONE_OPEN, 2.1)
             contacts = (("thumb", "display_screen", "push"),)
         elif name == "withdraw":
             hinge = 2.1
             p, n = screen_point(hinge)
-            ang = _blend(self._press(wrist, ang, "thumb", p, n), rest, minjerk(s))
+            ang = _blend(self._press(wrist, ang, "thumb", p, n, values={"hinge": hinge}), rest, minjerk(s))
         elif name == "fall_closed":
             hinge = 2.1 * (1 - minjerk(s))
             ang = rest
         else:
             ang = rest
         values = {"hinge": float(hinge)}
+        wrist = pose @ rel
         return FrameState(i, t, wrist, ang, pose, values, self.state_name(values), contacts, name)
 
-    def _previous_thumb(self, wrist, ang, pose, k):
+    def _previous_thumb(self, pose, k):
+        """Thumb pose the approach to key ``k`` starts from (the previous key's, at its grip)."""
         j = DIAL.index(k)
         if j == 0:
+            rel, ang = self._shifted(_DIAL_SHIFT[k])
             p, n = self._key(pose, k)
-            return self._press(wrist, ang, "thumb", p, n, lift=0.006)
+            return self._press(pose @ rel, ang, "thumb", p, n, lift=0.006)
+        rel, ang = self._shifted(_DIAL_SHIFT[DIAL[j - 1]])
         p, n = self._key(pose, DIAL[j - 1])
-        return self._press(wrist, ang, "thumb", p, n, lift=0.009)
+        return self._press(pose @ rel, ang, "thumb", p, n, lift=0.009)
 
 
 def _blend(a, b, s) -> np.ndarray:
     return np.asarray(a) + (np.asarray(b) - np.asarray(a)) * s
+
+
+def _thumb_into(angles, src) -> np.ndarray:
+    """``angles`` with the thumb's DOFs taken from ``src``."""
+    out = np.array(angles, dtype=np.float64)
+    idx = finger_dofs("thumb")
+    out[idx] = np.asarray(src)[idx]
+    return out
 
 
 # ---------------------------------------------------------------------------------------------

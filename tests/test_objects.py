@@ -12,6 +12,8 @@ from hoconv_plugins.objects import OBJECT_IDS, get_object
 from hoconv_plugins.objects.build import DEFAULT_OUT, build
 from hoconv_plugins.objects.objects import KEY_NODE
 
+from golden import assert_rebuilt
+
 
 @pytest.mark.parametrize("oid", OBJECT_IDS)
 def test_parts_are_watertight(oid):
@@ -48,4 +50,4 @@ def test_built_assets_have_named_nodes_and_tags(tmp_path):
     assert "mortar" in hoconv.read(tmp_path / "pestle.glb").node_names()
     # deterministic, and the committed examples are up to date
     for f in files:
-        assert f.read_bytes() == (DEFAULT_OUT / f.name).read_bytes(), f.name
+        assert_rebuilt(f, DEFAULT_OUT / f.name)

@@ -20,6 +20,8 @@ from hoconv_plugins.rigs import data_dir, geometry as geo
 from hoconv_plugins.rigs.io import load_rig_files, save_rig
 from hoconv_plugins.rigs.loader import load_user_rig, normalize_name
 from hoconv_plugins.rigs.maps import _mixamo, _vrm1
+
+from golden import assert_rebuilt
 from hoconv_plugins.rigs.mirror import mirror_rig
 
 BUNDLED = ("adult_right", "adult_left", "small_right", "small_left")
@@ -301,9 +303,9 @@ def test_rebuilding_gives_the_committed_bytes(tmp_path):
 
     build(tmp_path, only=["small_right", "small_left"], log=lambda *_: None)
     for name in ("small_right.glb", "small_right.json", "small_left.glb", "small_left.json"):
-        assert (tmp_path / name).read_bytes() == (RIGS / name).read_bytes(), name
+        assert_rebuilt(tmp_path / name, RIGS / name)
     for p in sorted((RIGS / "maps").glob("*.json")):
-        assert (tmp_path / "maps" / p.name).read_bytes() == p.read_bytes(), p.name
+        assert_rebuilt(tmp_path / "maps" / p.name, p)
 
 
 # ---------------------------------------------------------------------------------------------

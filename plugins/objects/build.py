@@ -28,9 +28,16 @@ ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 DEFAULT_OUT = Path(__file__).resolve().parents[2] / "examples" / "objects"
 
 
+def _snap(x) -> np.ndarray:
+    """float32 with float noise around zero (1e-17 from trigonometry, which numpy builds do not
+    agree on) set to zero: the written bytes do not follow the numpy version."""
+    x = np.asarray(x, dtype=np.float64)
+    return np.where(np.abs(x) < 1e-12, 0.0, x).astype(np.float32)
+
+
 def _add_mesh(doc: GltfDocument, name: str, mesh, albedo) -> int:
-    v = np.asarray(mesh.vertices, dtype=np.float32)
-    n = np.asarray(mesh.vertex_normals, dtype=np.float32)
+    v = _snap(mesh.vertices)
+    n = _snap(mesh.vertex_normals)
     f = np.asarray(mesh.faces, dtype=np.uint32).reshape(-1, 1)
     pos = doc.add_accessor(v, FLOAT, "VEC3", target=ARRAY_BUFFER, minmax=True)
     nor = doc.add_accessor(n, FLOAT, "VEC3", target=ARRAY_BUFFER)

@@ -380,44 +380,6 @@ class ObjectSDF:
             grad[idx] = gl[better] @ np.asarray(part_tf[k])[:3, :3].T
         return out, grad
 
-    def exit_along(self, points, direction, part_tf, rounds: int = 4) -> np.ndarray:
-        """(N,) how far each object-frame point must travel along the unit ``direction`` (3,)
-        to leave the object (0 for points outside): the first hit of a ray from inside each part
-        that holds it, repeated from there while the point is still inside another part. Unlike
-        the distance to the nearest face it does not flip at a thin part's mid-plane: every point
-        leaves through the same side."""
-        o3 = self._o3d
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        n = np.asarray(direction, dtype=np.float64).reshape(3)
-        t = np.zeros(len(pts))
-        live = np.arange(len(pts))
-        for _ in range(rounds):
-            q = pts[live] + (t[live] + np.where(t[live] > 0.0, 1e-6, 0.0))[:, None] * n
-            step = np.zeros(len(live))
-            for k, sc in enumerate(self.scenes):
-                inv = np.linalg.inv(part_tf[k])
-                local = q @ inv[:3, :3].T + inv[:3, 3]
-                lo, hi = self.bounds[k]
-                near = np.flatnonzero(np.all((local > lo - 1e-6) & (local < hi + 1e-6), axis=1))
-                if not len(near):
-                    continue
-                lq = o3.core.Tensor(local[near].astype(np.float32))
-                inside = sc.compute_signed_distance(lq, nsamples=3).numpy() < 0.0
-                if not inside.any():
-                    continue
-                near = near[inside]
-                ld = inv[:3, :3] @ n
-                rays = np.concatenate([local[near], np.repeat(ld[None], len(near), 0)], axis=1)
-                th = sc.cast_rays(o3.core.Tensor(rays.astype(np.float32)))["t_hit"].numpy().astype(np.float64)
-                th = np.where(np.isfinite(th), th, 0.0)
-                step[near] = np.maximum(step[near], th)
-            moved = step > 0.0
-            if not moved.any():
-                break
-            t[live[moved]] += step[moved] + np.where(t[live[moved]] > 0.0, 1e-6, 0.0)
-            live = live[moved]
-        return t
-
 
 # ---------------------------------------------------------------------------------------------
 # pose solver
@@ -432,9 +394,6 @@ CLEAR_STEPS = 4
 CLEAR_PRIOR_WEIGHT = 100.0 * np.concatenate([np.full(3, 3.0), np.full(3, 0.3), np.full(20, 0.08)])
 
 
-TOL_REL, TOL_STEP = 1e-4, 1e-7
-
-
 def dof_bounds(rig: HandRig) -> tuple[np.ndarray, np.ndarray]:
     lo = np.concatenate([np.full(6, -np.inf), [d.lower for d in rig.dofs]])
     hi = np.concatenate([np.full(6, np.inf), [d.upper for d in rig.dofs]])
@@ -445,18 +404,13 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
                sdf: ObjectSDF | None = None, part_tf=None, surface: HandSurface | None = None,
                clearance: float = 0.0002, free=None, iters: int = 15, tip_weight: float = 300.0,
                pen_weight: float = 300.0, exclude_from_pen=(), near: float = 0.012, normals: dict | None = None,
-               normal_weight: float = 1.0, press: tuple | None = None) -> tuple[np.ndarray, dict]:
+               normal_weight: float = 1.0) -> tuple[np.ndarray, dict]:
     """Levenberg-Marquardt on the 26-vector (batched finite-difference Jacobian, limits by
     projection). Residuals: fingertip joints on their targets (``tips`` {joint index: point in
     the object's frame}), closeness to ``prior`` (26,) with ``prior_weight`` (26,), and no hand
     surface point inside the object (depth + ``clearance``), and with ``normals`` {tip joint:
     outward surface normal} the finger pad's outward normal (the rig's ``tip_normals``) turned
     against the surface normal (the pad lies flat on the target instead of digging its edge in).
-    With ``press`` (joint indices, unit direction (3,), object frame) the surface points of those
-    joints that lie inside the object are pushed out along that one direction (their depth is
-    the distance along it to leave the object, :meth:`ObjectSDF.exit_along`) instead of through
-    the nearest face: the pressing finger leaves a thin part on the side of its target, never
-    by whichever face float noise makes nearer at the part's mid-plane.
     Returns (pose, info) with
     ``tip_error`` (m, max) and ``penetration`` (m, max depth of the surface points)."""
     x = np.array(x0, dtype=np.float64)
@@ -490,11 +444,6 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
         nl = nl / np.maximum(np.linalg.norm(nl, axis=1, keepdims=True), 1e-30)
 
     rad = surface.radius[sel] if use_pen else None
-    pj = np.zeros(0, bool)
-    if use_pen and press is not None:
-        pj = np.isin(surface.joint[sel], np.asarray(list(press[0]), dtype=np.int64))
-        pdir = np.asarray(press[1], dtype=np.float64)
-        pdir = pdir / max(float(np.linalg.norm(pdir)), 1e-12)
 
     def smooth_part(X):
         """The residuals without the object (rows of X) and the selected surface points."""
@@ -513,11 +462,6 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
         if not use_pen:
             return base[0], None
         d, grad = sdf.sd_grad(P[0], part_tf, margin=0.02)
-        if pj.any():
-            k = np.flatnonzero(pj & (d < 0.0))
-            if len(k):
-                d[k] = -sdf.exit_along(P[0][k], pdir, part_tf)
-                grad[k] = pdir
         depth = clearance + rad - d
         act = depth > 0.0
         return np.concatenate([base[0], pen_weight * np.where(act, depth, 0.0)]), (act, grad)
@@ -553,7 +497,7 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
             if cn < cost:
                 x, r, lin, improved = xn, rn, linn, True
                 lam = max(lam * 0.3, 1e-7)
-                done = cost - cn < TOL_REL * max(cost, 1e-30) or np.max(np.abs(step)) < TOL_STEP
+                done = cost - cn < 1e-4 * max(cost, 1e-30) or np.max(np.abs(step)) < 1e-7
                 cost = cn
                 break
             lam *= 10.0

@@ -14,7 +14,11 @@ within float noise, for the same animation written to glTF, USD or FBX):
   (retarget pass) two stages: tip + pad flat against the surface normal at the target + prior
   without the object (lifts a finger that crosses a thin part back to the target's side), then
   the same with the skin kept out of the object (its distance linearised with its exact
-  gradient). A press following another with the same finger also starts from that one's pose.
+  gradient) in ``CONTACT_STEPS`` short steps, each with prior weights ``CONTACT_PRIOR_WEIGHT``
+  (30 times the default) towards the previous step's pose: one solve with the default weights
+  ended anywhere along a flat valley, and float noise of the input (the phone from glTF or USD)
+  moved it by 11 mm; the steps bring that to 0.2 mm. A press following another with the same
+  finger also starts from that one's pose.
 
 An unreachable contact is an error, or with ``allow_unreachable`` a warning keeping the best pose.
 
@@ -51,6 +55,11 @@ from .state import Key, Segment, SynthState, replace
 DEFAULTS = {"tip_tolerance": 0.001, "clearance": 0.0002, "min_stretch": 0.25, "max_stretch": 4.0,
             "allow_unreachable": False, "max_wrist_move": 0.06, "smooth_replay": 1,
             "max_replay_turn": 15.0, "max_replay_speed": 2.0, "max_replay_rate": 5.0}
+
+
+#: the contact solve's skin stage: steps, and prior weights towards the previous step (module doc)
+CONTACT_STEPS = 4
+CONTACT_PRIOR_WEIGHT = 30.0 * np.concatenate([np.full(3, 3.0), np.full(3, 0.3), np.full(20, 0.08)])
 
 
 def state_prior(package, state: str | None):
@@ -232,9 +241,18 @@ def solve_contact(state: SynthState, hand, contact, seeds, opts, surface, sdf, p
         if normals is not None:
             x, _ = geo.solve_pose(hand, seed, state.ref, tips={tip: contact.target_obj}, prior=prior,
                                   normals=normals, iters=opts.get("iterations", 15))
-        x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=prior, sdf=sdf,
-                                 part_tf=part_tf, surface=surface, clearance=opts["clearance"],
-                                 exclude_from_pen=(tip,), normals=normals, iters=opts.get("iterations", 15))
+        if sdf is not None and CONTACT_STEPS:
+            # the skin kept out in short well-conditioned steps, each pulled towards the last
+            # (continuous in the input, like the clearing solve)
+            for _step in range(CONTACT_STEPS):
+                x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=x, sdf=sdf,
+                                         part_tf=part_tf, surface=surface, clearance=opts["clearance"],
+                                         exclude_from_pen=(tip,), normals=normals, iters=opts.get("iterations", 15),
+                                         prior_weight=CONTACT_PRIOR_WEIGHT)
+        else:
+            x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=prior, sdf=sdf,
+                                     part_tf=part_tf, surface=surface, clearance=opts["clearance"],
+                                     exclude_from_pen=(tip,), normals=normals, iters=opts.get("iterations", 15))
         if info["tip_error"] > opts["tip_tolerance"] * 0.5:
             x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=prior, sdf=sdf,
                                      part_tf=part_tf, surface=surface, clearance=opts["clearance"],

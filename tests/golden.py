@@ -43,11 +43,11 @@ def assert_rebuilt(produced: Path, committed: Path, *, atol: float = 1e-7, rel: 
         return
     name = Path(committed).name
     if name.endswith(".json"):
-        assert _close(json.loads(a), json.loads(b), rel), f"{name}: the rebuilt JSON differs"
+        assert values_close(json.loads(a), json.loads(b), rel), f"{name}: the rebuilt JSON differs"
         return
     import pygltflib
     ga, gb = pygltflib.GLTF2.load_from_bytes(a), pygltflib.GLTF2.load_from_bytes(b)
-    assert _close(json.loads(ga.to_json()), json.loads(gb.to_json()), rel), f"{name}: the rebuilt glTF JSON differs"
+    assert values_close(json.loads(ga.to_json()), json.loads(gb.to_json()), rel), f"{name}: the rebuilt glTF JSON differs"
     blob_a, blob_b = ga.binary_blob(), gb.binary_blob()
     assert len(blob_a) == len(blob_b), f"{name}: the rebuilt binary chunk has another size"
     size = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4, "MAT2": 4, "MAT3": 9, "MAT4": 16}
@@ -72,12 +72,13 @@ def assert_rebuilt(produced: Path, committed: Path, *, atol: float = 1e-7, rel: 
         f"{name}: bytes outside the accessors differ"
 
 
-def _close(x, y, rel: float) -> bool:
+def values_close(x, y, rel: float) -> bool:
+    """JSON values equal, floats to ``rel``."""
     if isinstance(x, dict):
-        return isinstance(y, dict) and set(x) == set(y) and all(_close(x[k], y[k], rel) for k in x)
+        return isinstance(y, dict) and set(x) == set(y) and all(values_close(x[k], y[k], rel) for k in x)
     if isinstance(x, list):
-        return isinstance(y, list) and len(x) == len(y) and all(_close(u, v, rel) for u, v in zip(x, y))
+        return isinstance(y, list) and len(x) == len(y) and all(values_close(u, v, rel) for u, v in zip(x, y))
     if isinstance(x, float) or isinstance(y, float):
         return isinstance(x, (int, float)) and isinstance(y, (int, float)) and \
-            abs(x - y) <= rel * max(abs(x), abs(y), 1e-300)
+            abs(x - y) <= rel * max(abs(x), abs(y), 1e-12)
     return x == y

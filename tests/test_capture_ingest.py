@@ -18,6 +18,8 @@ from hoconv_plugins.capture_ingest import geometry, intervals, skin, states
 from hoconv_plugins.capture_ingest.handmodel import SEG_PARENT, SEGMENTS, HandModel
 from hoconv_plugins.capture_ingest.tracking import Tracker, min_sum_tree, predict
 
+from golden import values_close
+
 FRAMES = 72  # the camera demo's first lens transition is near frame 57
 
 
@@ -218,22 +220,11 @@ def test_bundled_package_rebuilds(tmp_path):
     # last bits follow the numpy / LAPACK build, so bytes are compared only on one machine:
     # test_no_peeking)
     a, b = package.load(bundled), package.load(rebuilt)
-    assert _close(a.meta, b.meta), "the rebuilt package's description differs from the bundled one"
+    assert values_close(a.meta, b.meta, 1e-9), "the rebuilt package's description differs from the bundled one"
     assert sorted(a.arrays) == sorted(b.arrays)
     for k in a.arrays:
         assert a.arrays[k].shape == b.arrays[k].shape, k
         np.testing.assert_allclose(b.arrays[k], a.arrays[k], rtol=0, atol=1e-6, err_msg=k)
-
-
-def _close(x, y, rel=1e-9) -> bool:
-    """JSON values equal, floats to ``rel``."""
-    if isinstance(x, dict):
-        return isinstance(y, dict) and set(x) == set(y) and all(_close(x[k], y[k], rel) for k in x)
-    if isinstance(x, list):
-        return isinstance(y, list) and len(x) == len(y) and all(_close(u, v, rel) for u, v in zip(x, y))
-    if isinstance(x, float) or isinstance(y, float):
-        return isinstance(x, (int, float)) and isinstance(y, (int, float)) and abs(x - y) <= rel * max(abs(x), abs(y), 1e-12)
-    return x == y
 
 
 # -- bad input -------------------------------------------------------------------------------------

@@ -154,19 +154,25 @@ def replay_windows(wrist_pos, hand_ints: list[list[dict]], midpoints: list[float
     return out
 
 
-def _reach(v, P, start: int, step: int, bound: int, speed: float, distance: float, gap: int) -> int:
-    """From row ``start`` in direction ``step`` (not past ``bound``): the last row of wrist speed
-    ``v`` above ``speed``, pauses of up to ``gap`` rows bridged; ``start`` unless the wrist
-    ``P`` there lies more than ``distance`` from where it is at ``start``."""
+def walk(active, start: int, step: int, bound: int, gap: int) -> int:
+    """From row ``start`` in direction ``step`` (+-1), not past row ``bound``: the last row of
+    ``active`` (T,) bool reached over active rows, runs of up to ``gap`` inactive rows bridged."""
     last, j, idle = start, start + step, 0
-    while (j - bound) * step <= 0 and 0 <= j < len(v):
-        if v[j] > speed:
+    while (j - bound) * step <= 0 and 0 <= j < len(active):
+        if active[j]:
             last, idle = j, 0
         else:
             idle += 1
             if idle > gap:
                 break
         j += step
+    return last
+
+
+def _reach(v, P, start: int, step: int, bound: int, speed: float, distance: float, gap: int) -> int:
+    """:func:`walk` over the rows of wrist speed ``v`` above ``speed``; ``start`` unless the wrist
+    ``P`` there lies more than ``distance`` from where it is at ``start``."""
+    last = walk(v > speed, start, step, bound, gap)
     return last if np.linalg.norm(P[last] - P[start]) > distance else start
 
 

@@ -6,7 +6,7 @@ import open3d as o3d
 
 from hoconv.hand import FINGERS, JOINT_INDEX, finger_chain
 
-from .demonstrator import Demonstrator, FingerChain, _rot, finger_dofs
+from .demonstrator import Demonstrator, FingerChain, finger_dofs
 
 
 class ObjectSDF:
@@ -158,16 +158,9 @@ class FingerSkin:
 
     def __call__(self, x):
         """(tip (3,), tip normal (3,), skin vertices (V, 3)) in world for angles ``x (4,)``."""
-        c = self.chain
-        m = c.base.copy()
-        rots = [_rot(c.axes[0], x[0]) @ _rot(c.axes[1], x[1]), _rot(c.axes[2], x[2]), _rot(c.axes[3], x[3])]
-        verts = []
-        for rest, r, loc_v in zip(c.rest, rots, self.local):
-            loc = rest.copy()
-            loc[:3, :3] = rest[:3, :3] @ r
-            m = m @ loc
-            verts.append(loc_v @ m[:3, :3].T + m[:3, 3])
-        return m[:3, :3] @ c.tip_t + m[:3, 3], m[:3, :3] @ c.tip_r @ c.n_local, np.vstack(verts)
+        ms = self.chain.frames(x)
+        verts = np.vstack([v @ m[:3, :3].T + m[:3, 3] for v, m in zip(self.local, ms)])
+        return (*self.chain.tip_of(ms[-1]), verts)
 
 
 def solve_finger_clear(hand: Demonstrator, sdf: ObjectSDF, wrist, angles, finger: str, target, normal,

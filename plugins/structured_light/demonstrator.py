@@ -304,17 +304,26 @@ class FingerChain:
         tipj = JOINT_INDEX[chain[-1]]
         self.n_local = rest_w[tipj, :3, :3].T @ rig.tip_normals[FINGERS.index(finger)]
 
-    def tip(self, x) -> tuple[np.ndarray, np.ndarray]:
-        """(tip position (3,), tip skin normal (3,)) in world for the finger's 4 angles ``x``."""
+    def frames(self, x) -> list[np.ndarray]:
+        """World transforms (4, 4) of the finger's three DOF joints for its 4 angles ``x``."""
         m = self.base.copy()
         rots = [_rot(self.axes[0], x[0]) @ _rot(self.axes[1], x[1]), _rot(self.axes[2], x[2]),
                 _rot(self.axes[3], x[3])]
+        out = []
         for rest, r in zip(self.rest, rots):
             loc = rest.copy()
             loc[:3, :3] = rest[:3, :3] @ r
             m = m @ loc
-        p = m[:3, :3] @ self.tip_t + m[:3, 3]
-        return p, m[:3, :3] @ self.tip_r @ self.n_local
+            out.append(m)
+        return out
+
+    def tip(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """(tip position (3,), tip skin normal (3,)) in world for the finger's 4 angles ``x``."""
+        return self.tip_of(self.frames(x)[-1])
+
+    def tip_of(self, m) -> tuple[np.ndarray, np.ndarray]:
+        """(tip position, tip skin normal) for the last DOF joint's world transform ``m``."""
+        return m[:3, :3] @ self.tip_t + m[:3, 3], m[:3, :3] @ self.tip_r @ self.n_local
 
 
 def solve_finger(hand: Demonstrator, wrist, angles, finger: str, target, normal=None, *,

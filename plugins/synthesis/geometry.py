@@ -384,6 +384,8 @@ class ObjectSDF:
 # ---------------------------------------------------------------------------------------------
 # pose solver
 # ---------------------------------------------------------------------------------------------
+#: solve_pose's default prior weights: wrist translation (per m), rotation, finger angles (per rad)
+PRIOR_WEIGHT = np.concatenate([np.full(3, 3.0), np.full(3, 0.3), np.full(20, 0.08)])
 #: the clearing solve of :func:`clear_interval`: ``CLEAR_STEPS`` short steps, each with prior
 #: weights 100 times the default towards the previous one (a proximal-point iteration): each
 #: step well conditioned, so the pose that leaves the object is the one nearest the
@@ -391,7 +393,7 @@ class ObjectSDF:
 #: valley of ways out, and its end point followed float noise of the input: the same animation
 #: from glTF, USD or FBX gave different hands)
 CLEAR_STEPS = 4
-CLEAR_PRIOR_WEIGHT = 100.0 * np.concatenate([np.full(3, 3.0), np.full(3, 0.3), np.full(20, 0.08)])
+CLEAR_PRIOR_WEIGHT = 100.0 * PRIOR_WEIGHT
 
 
 def dof_bounds(rig: HandRig) -> tuple[np.ndarray, np.ndarray]:
@@ -420,7 +422,7 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
     tj = np.array(list(tips), dtype=np.int64)
     tt = np.array([tips[k] for k in tips]).reshape(-1, 3)
     prior = x.copy() if prior is None else np.asarray(prior, dtype=np.float64)
-    pw = np.concatenate([np.full(3, 3.0), np.full(3, 0.3), np.full(20, 0.08)]) if prior_weight is None \
+    pw = PRIOR_WEIGHT if prior_weight is None \
         else np.asarray(prior_weight, dtype=np.float64)
     use_pen = sdf is not None and surface is not None
     sel = None

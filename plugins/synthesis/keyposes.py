@@ -59,7 +59,7 @@ DEFAULTS = {"tip_tolerance": 0.001, "clearance": 0.0002, "min_stretch": 0.25, "m
 
 #: the contact solve's skin stage: steps, and prior weights towards the previous step (module doc)
 CONTACT_STEPS = 4
-CONTACT_PRIOR_WEIGHT = 30.0 * np.concatenate([np.full(3, 3.0), np.full(3, 0.3), np.full(20, 0.08)])
+CONTACT_PRIOR_WEIGHT = 30.0 * geo.PRIOR_WEIGHT
 
 
 def state_prior(package, state: str | None):

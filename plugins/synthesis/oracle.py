@@ -70,17 +70,13 @@ def hand_intervals(times, activity, transitions) -> list[tuple[int, int]]:
 def _extend(active, times, i, step, bound, gap: int = GAP_FRAMES) -> int:
     """Walk from frame ``i`` in direction ``step`` over active frames (and inactive gaps of at
     most ``gap`` frames) without passing ``bound`` (a time); the last active frame reached."""
-    T = len(active)
-    last, j, idle = i, i + step, 0
-    while 0 <= j < T and (times[j] - bound) * step <= 0:
-        if active[j]:
-            last, idle = j, 0
-        else:
-            idle += 1
-            if idle > gap:
-                break
-        j += step
-    return last
+    from hoconv_plugins.capture_ingest.intervals import walk
+
+    # the time bound as a row bound: the first row at or after it walking back, the last at or
+    # before it walking forward
+    row = int(np.searchsorted(times, bound, side="left")) if step < 0 else \
+        int(np.searchsorted(times, bound, side="right")) - 1
+    return walk(active, i, step, row, gap)
 
 
 def oracle_package(capture_dir, *, limit_frames: int | None = None) -> ObjectPackage:

@@ -432,7 +432,7 @@ def test_plugin_is_registered(cli):
 
 @pytest.mark.blender
 @pytest.mark.parametrize("example", [
-    pytest.param("phone_dial", marks=pytest.mark.xfail(strict=True, reason="issue 5/6: the phone's contact and clearing solves (Levenberg-Marquardt on the piecewise-smooth skin-depth objective) stop at kinks that float-level differences of the USD/FBX input move; measured 31 mm apart after the FBX round trip (target 1 mm), 0.17 mm from USD Y-up metres")), "pestle_crush", "cup_pour",
+    "phone_dial", "pestle_crush", "cup_pour",
     "camera_zoom"])
 def test_cross_format_agreement(blender_exe, tmp_path, cli, example):
     """An example as glb, fbx and usda converts to the same hand motion (within 1 mm) whatever the

@@ -21,9 +21,8 @@ from hoconv_plugins.usd.from_gltf import write_from_gltf
 from test_usd import usdskel_queries
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
-UNSTABLE = pytest.mark.xfail(strict=True, reason="issue 5/6: the phone's contact and clearing solves (Levenberg-Marquardt on the piecewise-smooth skin-depth objective) stop at kinks that float-level differences of the USD/FBX input move; measured 0.17 mm apart from USD Y-up metres, 5.3 mm from USD Z-up centimetres (target 0.1 mm)")
-CASES = [pytest.param("phone_dial", "m_yup", marks=UNSTABLE), ("camera_zoom", "m_yup"),
-         ("cup_pour", "m_yup"), ("pestle_crush", "m_yup"), pytest.param("phone_dial", "cm_zup", marks=UNSTABLE),
+CASES = [("phone_dial", "m_yup"), ("camera_zoom", "m_yup"),
+         ("cup_pour", "m_yup"), ("pestle_crush", "m_yup"), ("phone_dial", "cm_zup"),
          ("cup_pour", "cm_zup")]
 VARIANTS = {"m_yup": (".usda", {}), "cm_zup": (".usdc", dict(meters_per_unit=0.01, up_axis="Z",
                                                              time_codes_per_second=30.0))}

@@ -307,6 +307,46 @@ def open3d_core():
     return mod
 
 
+def closest_on_triangles(tri, p) -> np.ndarray:
+    """(N, 3) closest points of triangles (N, 3, 3) to points (N, 3), in float64: Ericson's
+    "ClosestPtPointTriangle" (Real-Time Collision Detection 5.1.5) over all rows at once, its
+    Voronoi regions tested in the book's order (the first that holds wins)."""
+    tri = np.asarray(tri, dtype=np.float64)
+    p = np.asarray(p, dtype=np.float64)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, ac = b - a, c - a
+
+    def dot(u, v):
+        return np.einsum("ij,ij->i", u, v)
+
+    ap, bp, cp = p - a, p - b, p - c
+    d1, d2 = dot(ab, ap), dot(ac, ap)
+    d3, d4 = dot(ab, bp), dot(ac, bp)
+    d5, d6 = dot(ab, cp), dot(ac, cp)
+    vc = d1 * d4 - d3 * d2
+    vb = d5 * d2 - d1 * d6
+    va = d3 * d6 - d5 * d4
+    with np.errstate(divide="ignore", invalid="ignore"):
+        v_ab = d1 / (d1 - d3)
+        w_ac = d2 / (d2 - d6)
+        w_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+        den = va + vb + vc
+        v_in, w_in = vb / den, vc / den
+    conds = [(d1 <= 0) & (d2 <= 0),
+             (d3 >= 0) & (d4 <= d3),
+             (vc <= 0) & (d1 >= 0) & (d3 <= 0),
+             (d6 >= 0) & (d5 <= d6),
+             (vb <= 0) & (d2 >= 0) & (d6 <= 0),
+             (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)]
+    region = np.select(conds, np.arange(6), 6)
+    out = a + ab * np.nan_to_num(v_in)[:, None] + ac * np.nan_to_num(w_in)[:, None]
+    for r, q in ((0, a), (1, b), (2, a + ab * np.nan_to_num(v_ab)[:, None]), (3, c),
+                 (4, a + ac * np.nan_to_num(w_ac)[:, None]), (5, b + (c - b) * np.nan_to_num(w_bc)[:, None])):
+        m = region == r
+        out[m] = q[m]
+    return out
+
+
 class ObjectSDF:
     """Signed distance (m, negative inside) to the object's meshes, each part posed by its own
     transform relative to the object's frame: ``sd(points (N, 3) object frame, part_tf (P, 4, 4))``.
@@ -318,7 +358,9 @@ class ObjectSDF:
         self.names = [p[0] for p in parts]
         self.scenes = []
         self.bounds = []
+        self.triangles = []
         for _, v, f in parts:
+            self.triangles.append(np.asarray(v, np.float64)[np.asarray(f, np.int64)])
             sc = o3d.t.geometry.RaycastingScene()
             sc.add_triangles(o3d.core.Tensor(np.asarray(v, np.float32)), o3d.core.Tensor(np.asarray(f, np.uint32)))
             self.scenes.append(sc)
@@ -328,56 +370,56 @@ class ObjectSDF:
     def __len__(self):
         return len(self.scenes)
 
+    def _query(self, k: int, local) -> tuple[np.ndarray, np.ndarray]:
+        """(signed distance (N,), its gradient (N, 3)) of points (N, 3) in part ``k``'s frame.
+
+        open3d finds the closest triangle and the side (ray parity, ``compute_occupancy``, 3
+        rays); the closest point on that triangle is then computed again in float64: open3d's own
+        float32 closest point (and ``compute_signed_distance``) is off by up to ~2 um on large
+        triangles, noise that stalled the pose solver at different points for the same animation
+        read from glTF or USD. The gradient is the unit direction from the closest surface point
+        (the face normal when the point lies on the surface)."""
+        o3 = self._o3d
+        sc = self.scenes[k]
+        q = o3.core.Tensor(np.ascontiguousarray(local, dtype=np.float32))
+        sign = np.where(sc.compute_occupancy(q, nsamples=3).numpy() > 0.5, -1.0, 1.0)
+        cp = sc.compute_closest_points(q)
+        c = closest_on_triangles(self.triangles[k][cp["primitive_ids"].numpy().astype(np.int64)], local)
+        v = local - c
+        dist = np.linalg.norm(v, axis=1)
+        fn = cp["primitive_normals"].numpy().astype(np.float64)
+        grad = np.where((dist > 1e-9)[:, None], v / np.maximum(dist, 1e-30)[:, None] * sign[:, None], fn)
+        return sign * dist, grad
+
     def sd(self, points, part_tf, margin: float | None = None) -> np.ndarray:
         """(N,) signed distance of object-frame points; with ``margin`` points farther than that
         outside every part's bounding box get +margin (not computed)."""
+        return self.sd_grad(points, part_tf, margin, with_grad=False)[0]
+
+    def sd_grad(self, points, part_tf, margin: float | None = 0.02, with_grad: bool = True) \
+            -> tuple[np.ndarray, np.ndarray | None]:
+        """(signed distance (N,), its gradient (N, 3), object frame) of object-frame points; with
+        ``margin``, points farther than that outside every part's box get +margin and a zero
+        gradient (not computed)."""
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.full(len(pts), np.inf if margin is None else float(margin))
-        for k, sc in enumerate(self.scenes):
+        grad = np.zeros((len(pts), 3)) if with_grad else None
+        for k in range(len(self.scenes)):
             inv = np.linalg.inv(part_tf[k])
             local = pts @ inv[:3, :3].T + inv[:3, 3]
-            if margin is not None:
-                lo, hi = self.bounds[k]
-                near = np.all((local > lo - margin) & (local < hi + margin), axis=1)
-                if not near.any():
-                    continue
-                q = local[near]
+            if margin is None:
+                near = np.arange(len(pts))
             else:
-                near = slice(None)
-                q = local
-            d = sc.compute_signed_distance(self._o3d.core.Tensor(q.astype(np.float32)), nsamples=3).numpy().astype(np.float64)
-            out[near] = np.minimum(out[near], d)
-        return out
-
-
-    def sd_grad(self, points, part_tf, margin: float = 0.02) -> tuple[np.ndarray, np.ndarray]:
-        """(signed distance (N,), its gradient (N, 3), object frame) of object-frame points; points
-        farther than ``margin`` outside every part's box get +margin and a zero gradient. The
-        gradient is the unit direction from the closest surface point (the face normal when the
-        point lies on the surface)."""
-        o3 = self._o3d
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-        out = np.full(len(pts), float(margin))
-        grad = np.zeros((len(pts), 3))
-        for k, sc in enumerate(self.scenes):
-            inv = np.linalg.inv(part_tf[k])
-            local = pts @ inv[:3, :3].T + inv[:3, 3]
-            lo, hi = self.bounds[k]
-            near = np.flatnonzero(np.all((local > lo - margin) & (local < hi + margin), axis=1))
+                lo, hi = self.bounds[k]
+                near = np.flatnonzero(np.all((local > lo - margin) & (local < hi + margin), axis=1))
             if not len(near):
                 continue
-            q = o3.core.Tensor(local[near].astype(np.float32))
-            d = sc.compute_signed_distance(q, nsamples=3).numpy().astype(np.float64)
-            cp = sc.compute_closest_points(q)
-            c = cp["points"].numpy().astype(np.float64)
-            fn = cp["primitive_normals"].numpy().astype(np.float64)
-            v = local[near] - c
-            dist = np.linalg.norm(v, axis=1)
-            gl = np.where((dist > 1e-7)[:, None], v / np.maximum(dist, 1e-30)[:, None] * np.where(d < 0, -1.0, 1.0)[:, None], fn)
+            d, gl = self._query(k, local[near])
             better = d < out[near]
             idx = near[better]
             out[idx] = d[better]
-            grad[idx] = gl[better] @ np.asarray(part_tf[k])[:3, :3].T
+            if with_grad:
+                grad[idx] = gl[better] @ np.asarray(part_tf[k])[:3, :3].T
         return out, grad
 
 

@@ -39,7 +39,9 @@ up to 4 more while a finger angle turns faster than ``max_replay_rate`` 5 rad/s)
 ``max_replay_turn`` 15 rad/s and ``max_replay_speed`` 2 m/s: an observed transition whose wrist
 turns or moves faster than that in the object's frame (a hand does not; the object's pose was
 mis-registered, e.g. a cup's yaw spinning in the fit) is not replayed (a warning; the hand holds
-its pose as when the package has no such transition).
+its pose as when the package has no such transition), ``segment_seed_reach`` 0.03 m (a contact
+inside a replayed transition starts from the replay's pose there only if its tip lies that near
+the target; else from the state's observed poses).
 """
 from __future__ import annotations
 
@@ -54,7 +56,7 @@ from .state import Key, Segment, SynthState, replace
 
 DEFAULTS = {"tip_tolerance": 0.001, "clearance": 0.0002, "min_stretch": 0.25, "max_stretch": 4.0,
             "allow_unreachable": False, "max_wrist_move": 0.06, "smooth_replay": 1,
-            "max_replay_turn": 15.0, "max_replay_speed": 2.0, "max_replay_rate": 5.0}
+            "max_replay_turn": 15.0, "max_replay_speed": 2.0, "max_replay_rate": 5.0, "segment_seed_reach": 0.03}
 
 
 #: the contact solve's skin stage: steps, and prior weights towards the previous step (module doc)
@@ -296,9 +298,17 @@ def keyposes(**options):
         for c in track.contacts:
             st = _nearest_state(track, c.frame)
             seeds = [warm_start(pkg, st, c, state.ref)]
+            tip = JOINT_INDEX[f"{c.finger}_tip"]
             for g in segs:
                 if g.start <= c.time <= g.end:
-                    seeds.insert(0, _segment_pose(g, c.time))
+                    # the replay's pose at the contact, if the replay is doing that contact (its
+                    # tip near the target): a press just before a replayed reach for another part
+                    # (the phone's last key before the hand goes for the display) starts from the
+                    # observed poses of the state instead
+                    sp = _segment_pose(g, c.time)
+                    reach = np.linalg.norm(geo.joint_world(state.hand, sp[None], state.ref)[0, tip, :3, 3] - c.target_obj)
+                    if reach <= opts["segment_seed_reach"]:
+                        seeds.insert(0, sp)
             # in the demonstrator's anatomy the smooth part only (tip on the target, close to the
             # observed poses): the skin is kept out of the object on the output rig (retarget pass)
             x, info = solve_contact(state, state.hand, c, seeds[:1], opts, surface, None)

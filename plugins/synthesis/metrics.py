@@ -131,9 +131,8 @@ class Penetration:
                     fids[k].append(np.broadcast_to(fr[:, None], sel.shape)[sel])
         for k in range(K):
             if locs[k]:
-                q = np.concatenate(locs[k]).astype(np.float32)
-                d = self.sdf.scenes[k].compute_signed_distance(self.sdf._o3d.core.Tensor(q), nsamples=3).numpy()
-                np.maximum.at(out, np.concatenate(fids[k]), np.maximum(0.0, -d.astype(np.float64)))
+                d = self.sdf._query(k, np.concatenate(locs[k]))[0]
+                np.maximum.at(out, np.concatenate(fids[k]), np.maximum(0.0, -d))
         return out
 
 
@@ -146,8 +145,7 @@ def batched_sd(sdf, points, frames, part_tf, margin) -> np.ndarray:
         lo, hi = sdf.bounds[k]
         sel = np.all((local > lo - margin) & (local < hi + margin), axis=1)
         if sel.any():
-            d = sc.compute_signed_distance(sdf._o3d.core.Tensor(local[sel].astype(np.float32)), nsamples=3).numpy()
-            out[sel] = np.minimum(out[sel], d.astype(np.float64))
+            out[sel] = np.minimum(out[sel], sdf._query(k, local[sel])[0])
     return out
 
 

@@ -6,13 +6,19 @@ colour/depth frames: presence, sizes, decodability) and raises a one-line
 (a missing, corrupt or wrongly sized PNG whose neighbours are fine) are skipped with a warning;
 frame 0 (the labelled initialisation), runs of bad frames or more than 5 % bad frames are errors.
 
+The check decodes every frame (on as many threads as there are cores: Pillow decodes without
+the GIL) and keeps the decoded frames in memory while they fit in ``HOCONV_FRAME_CACHE_MB``
+(default 2048 MB), so training does not read and decode them a second time.
+
 World frame: ``capture.json``'s ``camera_pose`` (world-from-camera, OpenCV axes) when present,
 else the camera frame itself.
 """
 from __future__ import annotations
 
 import json
+import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -54,6 +60,7 @@ class Capture:
     labels: dict
     skipped: list = field(default_factory=list)
     depth_scale: float = 1000.0
+    cache: dict = field(default_factory=dict, repr=False)   # (kind, frame) -> decoded array
 
     @property
     def object_id(self) -> str:
@@ -64,11 +71,15 @@ class Capture:
         return self.meta.get("hand_model")
 
     def color(self, i: int) -> np.ndarray:
-        return _read(self.root / "color" / f"{i:06d}.png", "RGB")
+        """(H, W, 3) uint8 RGB."""
+        a = self.cache.get(("color", i))
+        return a if a is not None else _read(self.root / "color" / f"{i:06d}.png", "RGB")
 
     def depth(self, i: int) -> np.ndarray:
         """(H, W) float32 depth in metres, 0 = no measurement."""
-        return _read(self.root / "depth" / f"{i:06d}.png", "I").astype(np.float32) / np.float32(self.depth_scale)
+        a = self.cache.get(("depth", i))
+        a = a if a is not None else _read(self.root / "depth" / f"{i:06d}.png", "I")
+        return a.astype(np.float32) / np.float32(self.depth_scale)
 
     def rays(self) -> np.ndarray:
         """(H, W, 3) camera-frame ray directions with z = 1."""
@@ -110,32 +121,45 @@ class Capture:
         return sorted(out, key=lambda d: d["frame"])
 
 
+def _array(im, mode: str) -> np.ndarray:
+    """An opened image as (H, W, 3) uint8 (``mode`` "RGB") or (H, W) uint16 (depth)."""
+    if mode == "RGB":
+        return np.asarray(im.convert("RGB"))
+    a = np.asarray(im)
+    if a.dtype != np.uint16:
+        a = a.astype(np.uint16) if a.dtype.kind in "iu" else np.asarray(im.convert("I")).astype(np.uint16)
+    return a
+
+
 def _read(path: Path, mode: str) -> np.ndarray:
     with Image.open(path) as im:
-        if mode == "RGB":
-            return np.asarray(im.convert("RGB"))
-        a = np.asarray(im)
-        if a.dtype != np.uint16:
-            a = a.astype(np.uint16) if a.dtype.kind in "iu" else np.asarray(im.convert("I")).astype(np.uint16)
-        return a
+        return _array(im, mode)
 
 
-def _check_png(path: Path, w: int, h: int, kind: str) -> str | None:
-    """None if the PNG is fine, else a short reason."""
+def _check_png(path: Path, w: int, h: int, kind: str) -> tuple[str | None, np.ndarray | None]:
+    """(None, the decoded frame) if the PNG is fine, else (a short reason, None)."""
     if not path.is_file():
-        return "missing"
+        return "missing", None
     try:
         with Image.open(path) as im:
             im.load()
             if im.size != (w, h):
-                return f"size {im.size[0]}x{im.size[1]} is not the intrinsics' {w}x{h}"
+                return f"size {im.size[0]}x{im.size[1]} is not the intrinsics' {w}x{h}", None
             if kind == "depth" and im.mode not in ("I;16", "I;16B", "I;16L", "I"):
-                return f"is not a 16-bit depth image (mode {im.mode})"
+                return f"is not a 16-bit depth image (mode {im.mode})", None
             if kind == "color" and im.mode not in ("RGB", "RGBA"):
-                return f"is not an 8-bit RGB image (mode {im.mode})"
+                return f"is not an 8-bit RGB image (mode {im.mode})", None
+            return None, _array(im, "RGB" if kind == "color" else "I")
     except Exception as e:  # PIL raises many types for broken files
-        return f"cannot be decoded ({type(e).__name__})"
-    return None
+        return f"cannot be decoded ({type(e).__name__})", None
+
+
+def _cache_budget() -> int:
+    """Bytes of decoded frames a capture may keep in memory (``HOCONV_FRAME_CACHE_MB``)."""
+    try:
+        return int(float(os.environ.get("HOCONV_FRAME_CACHE_MB", "2048")) * 2 ** 20)
+    except ValueError:
+        return 2048 * 2 ** 20
 
 
 def open_capture(path, *, check_frames: bool = True) -> Capture:
@@ -182,11 +206,15 @@ def open_capture(path, *, check_frames: bool = True) -> Capture:
             if not (root / d).is_dir():
                 raise InputError(f"capture has no {d}/ folder", root)
         bad = {}
-        for i in range(n):
-            for kind in ("color", "depth"):
-                why = _check_png(root / kind / f"{i:06d}.png", w, h, kind)
+        keep = n * w * h * 5 <= _cache_budget()  # 3 bytes of colour + 2 of depth per pixel
+        jobs = [(i, kind) for i in range(n) for kind in ("color", "depth")]
+        with ThreadPoolExecutor(max_workers=max(1, min(4, os.cpu_count() or 1))) as pool:
+            results = pool.map(lambda job: _check_png(root / job[1] / f"{job[0]:06d}.png", w, h, job[1]), jobs)
+            for (i, kind), (why, arr) in zip(jobs, results):
                 if why:
                     bad.setdefault(i, f"{kind}/{i:06d}.png {why}")
+                elif keep:
+                    cap.cache[(kind, i)] = arr
         extra = sorted(p.name for p in (root / "depth").glob("*.png") if not p.stem.isdigit() or int(p.stem) >= n)
         if extra:
             raise InputError(f"depth/ holds {len(extra)} frames beyond capture.json's {n} frames "

@@ -28,8 +28,12 @@ SEGMENTS = ("palm",) + tuple(
 SEG_PARENT = tuple(-1 if s == "palm" else (0 if i % 3 == 1 else i - 1) for i, s in enumerate(SEGMENTS))
 
 
-def _rotm(axis, a):
-    return Rotation.from_rotvec(np.asarray(axis, dtype=np.float64) * a).as_matrix()
+def _rotvec_matrices(v) -> np.ndarray:
+    """(..., 3, 3) rotations of rotation vectors (..., 3), without scipy's per-call overhead (the
+    tracker's forward kinematics calls this ~100 000 times per capture)."""
+    v = np.asarray(v, dtype=np.float64)
+    ang = np.linalg.norm(v, axis=-1)
+    return so3.to_matrix(so3.from_axis_angle(np.where(ang[..., None] > 1e-12, v, [1.0, 0.0, 0.0]), ang))
 
 
 @dataclass
@@ -104,12 +108,13 @@ class HandModel:
         if _rest:
             W = self.rest_local[JOINT_INDEX["wrist"]].copy()
         else:
-            W[:3, :3] = Rotation.from_rotvec(x[3:6]).as_matrix()
+            W[:3, :3] = _rotvec_matrices(x[3:6])
             W[:3, 3] = x[:3]
         ang = np.zeros(20) if _rest else x[6:]
         world = np.empty((26, 4, 4))
         axis = np.zeros((20, 3))
         origin = np.zeros((20, 3))
+        Rd = _rotvec_matrices(self.dof_axes * ang[:, None])  # (20, 3, 3) every DOF at once
         for j in TOPO_ORDER:
             p = PARENTS[j]
             if p < 0:
@@ -119,9 +124,7 @@ class HandModel:
             for k in getattr(self, "joint_dofs", {}).get(j, ()):
                 axis[k] = M[:3, :3] @ self.dof_axes[k]
                 origin[k] = M[:3, 3]
-                R = np.eye(4)
-                R[:3, :3] = _rotm(self.dof_axes[k], ang[k])
-                M = M @ R
+                M[:3, :3] = M[:3, :3] @ Rd[k]
             world[j] = M
         return FK(world, axis, origin)
 

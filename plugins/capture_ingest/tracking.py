@@ -310,8 +310,7 @@ class Tracker:
                 J = np.zeros((len(p_), 26))
                 J[:, :3] = -n
                 J[:, 3:6] = -np.cross(q_ - w, n)
-                a = np.einsum("kj,nkj->nk", fk.dof_axis, np.cross(q_[:, None] - fk.dof_origin[None], n[:, None]))
-                J[:, 6:] = -a * self.affects[j_]
+                J[:, 6:] = -_dof_moments(fk, q_, n) * self.affects[j_]
                 hub = np.minimum(1.0, self.huber / np.maximum(np.abs(d_), 1e-9)) ** 0.5   # Huber weights
                 wgt = self.w_d2m * hub / sd / np.sqrt(len(p_)) * np.sqrt(150)
                 rows.append(J * wgt[:, None]), res.append(d_ * wgt)
@@ -332,8 +331,7 @@ class Tracker:
                         J = np.zeros((len(mp_), 26))
                         J[:, :3] = u
                         J[:, 3:6] = np.cross(mp_ - w, u)
-                        a = np.einsum("kj,nkj->nk", fk.dof_axis, np.cross(mp_[:, None] - fk.dof_origin[None], u[:, None]))
-                        J[:, 6:] = a * self.affects[j_]
+                        J[:, 6:] = _dof_moments(fk, mp_, u) * self.affects[j_]
                         wgt = wv / sm * np.sqrt(100)
                         rows.append(J * wgt[:, None]), res.append(dist * wgt)
             # temporal prior
@@ -392,6 +390,13 @@ class Tracker:
                         self.stats["reacquired"] += 1
                         x, obs = y, obs_c
         return x, obs
+
+
+def _dof_moments(fk, q, n) -> np.ndarray:
+    """(N, 20) ``axis_k . ((q - origin_k) x n)``: how fast rotating DOF k moves point q along n.
+    Expanded as ``(q x n) . axis_k - n . (axis_k x origin_k)``: two (N, 3) x (3, 20) products
+    instead of an (N, 20, 3) cross product."""
+    return np.cross(q, n) @ fk.dof_axis.T - n @ np.cross(fk.dof_axis, fk.dof_origin).T
 
 
 def min_sum_tree(unary: list, pairwise: dict, parent) -> list[int]:

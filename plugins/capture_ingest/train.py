@@ -9,6 +9,10 @@ Deterministic: the same capture gives the same package bytes.
 """
 from __future__ import annotations
 
+import contextlib
+import os
+import queue
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -109,64 +113,65 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
     contact_j = [JOINTS.index(j) for j in ("palm", "thumb_tip", "index_tip", "middle_tip", "ring_tip", "little_tip",
                                            "thumb_distal", "index_distal", "middle_distal")]
     w_prev = None
-    xs = []
-    th = tt = 0.0
-    with Progress(T, "train: track hand + object", enabled=progress) as bar:
-        for k, i in enumerate(F):
-            a = time.perf_counter()
-            rgb, dep = (rgb0, dep0) if k == 0 else (cap.color(i), cap.depth(i))
-            roi = _hand_roi(cap, hm, xs[-2:] if xs else [x0])
-            mask = sk.segment(rgb, dep, roi)
-            tm["read+skin"] = tm.get("read+skin", 0.0) + time.perf_counter() - a
-            a = time.perf_counter()
-            if i in label_at:
-                x = key_x[i].copy()
-                obs = tracker.observe(mask, dep, x)
-            else:
-                xp = predict(xs[-2:]) if len(xs) >= 2 else xs[-1]
-                tracker.at_frame(i)
-                x, obs = tracker.step(xp, xs[-1], mask, dep)
-            xs.append(x)
-            X[k] = x
-            hand_pts[k] = obs.n_raw
-            th += time.perf_counter() - a
-            a = time.perf_counter()
-            if k:
-                roi = np.zeros((cap.height, cap.width), bool)
+    tt = 0.0
+    # the hand of frame k+1 does not depend on the object of frame k: hand tracking runs on the
+    # second core (a forked process, :class:`_HandTracking`), ahead of the object registration,
+    # both in frame order, so the result is the same as one after the other
+    blas = _single_threaded_blas()
+    blas.__enter__()
+    hands = None
+    try:
+        hands = _HandTracking(cap, sk, tracker, hm, F, x0, rgb0, dep0, label_at, key_x)
+        with Progress(T, "train: track hand + object", enabled=progress) as bar:
+            for k, i in enumerate(F):
+                mask, x = hands.get(k)
+                dep = dep0 if k == 0 else cap.depth(i)
+                X[k] = x
+                a = time.perf_counter()
+                if k:
+                    roi = np.zeros((cap.height, cap.width), bool)
+                    for h in hyps:
+                        c = h["poses"][k - 1][:3, :3] @ obj.rigid_pts.mean(0) + h["poses"][k - 1][:3, 3]
+                        roi |= _sphere_roi(cap, c, obj.radius + 0.03)
+                else:
+                    roi = None
+                pts, idx = _object_candidates(cap, dep, mask, hm, x, planes, roi)
+                palm = hm.joints(x)[JOINTS.index("palm")]
+                if k == 0:
+                    view = geometry.View.of(cap, dep)       # the free-space test of the first frame's search
+                    sel = _seed_component(pts, palm, obj)
+                    props = _register_props(pts[sel], obj, up, view, floor)
+                if props:
+                    keep = _off_props(pts, props)
+                    pts, idx = pts[keep], idx[keep]
+                if k == 0:
+                    sel = _seed_component(pts, palm, obj)
+                    if sel.sum() < 30:
+                        raise InputError("cannot find the object in the first frame (no non-skin surface near the "
+                                         "hand off the background planes)", cap.root)
+                    a0 = _rest_value(obj)
+                    hyps = [{"poses": np.zeros((T, 4, 4)), "art": np.zeros(T), "rmse": np.zeros(T), "score": 0.0,
+                             "scores": np.zeros(T), "init": P}
+                            for P, _ in geometry.initial_pose(pts[sel], obj, up, {arts[0]: a0} if arts else {},
+                                                              view=view, floor=floor, solids=props)]
+                W = hm.wrist_matrix(x)
+                hand = (W, W if w_prev is None else w_prev, hm.joints(x)[contact_j])
+                w_prev = W
                 for h in hyps:
-                    c = h["poses"][k - 1][:3, :3] @ obj.rigid_pts.mean(0) + h["poses"][k - 1][:3, 3]
-                    roi |= _sphere_roi(cap, c, obj.radius + 0.03)
-            else:
-                roi = None
-            pts, idx = _object_candidates(cap, dep, mask, hm, x, planes, roi)
-            palm = hm.joints(x)[JOINTS.index("palm")]
-            if k == 0:
-                view = geometry.View.of(cap, dep)       # the free-space test of the first frame's search
-                sel = _seed_component(pts, palm, obj)
-                props = _register_props(pts[sel], obj, up, view, floor)
-            if props:
-                keep = _off_props(pts, props)
-                pts, idx = pts[keep], idx[keep]
-            if k == 0:
-                sel = _seed_component(pts, palm, obj)
-                if sel.sum() < 30:
-                    raise InputError("cannot find the object in the first frame (no non-skin surface near the hand "
-                                     "off the background planes)", cap.root)
-                a0 = _rest_value(obj)
-                hyps = [{"poses": np.zeros((T, 4, 4)), "art": np.zeros(T), "rmse": np.zeros(T), "score": 0.0,
-                         "scores": np.zeros(T), "init": P}
-                        for P, _ in geometry.initial_pose(pts[sel], obj, up, {arts[0]: a0} if arts else {},
-                                                          view=view, floor=floor, solids=props)]
-            W = hm.wrist_matrix(x)
-            hand = (W, W if w_prev is None else w_prev, hm.joints(x)[contact_j])
-            w_prev = W
-            for h in hyps:
-                _track_object(h, k, pts, obj, mg, a0 if k == 0 else None, hand, floor=floor, solids=props)
-            hyps = _prune(hyps, k)
-            cand_pts.append(pts)
-            obj_idx.append(idx)
-            tt += time.perf_counter() - a
-            bar.update()
+                    _track_object(h, k, pts, obj, mg, a0 if k == 0 else None, hand, floor=floor, solids=props)
+                hyps = _prune(hyps, k)
+                cand_pts.append(pts)
+                obj_idx.append(idx)
+                tt += time.perf_counter() - a
+                bar.update()
+        hands.finish()
+    finally:
+        if hands is not None:
+            hands.stop()
+        blas.__exit__(None, None, None)
+    hand_pts[:] = hands.n_raw
+    tm["read+skin"] = hands.t_read
+    th = hands.t_track
     best = min(hyps, key=lambda h: h["score"])
     hyp_scores = [round(h["score"] / T * 1000, 4) for h in hyps]
     poses, art, fit_rmse = best["poses"], best["art"], best["rmse"]
@@ -314,6 +319,9 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
     report = {"capture": str(cap.root), "frames": T, "seconds": round(total, 3), "fps": round(T / max(total, 1e-9), 3),
               "stages": {k: round(v, 4) for k, v in tm.items()},
               "stage_share": {k: round(v / total, 4) for k, v in tm.items()},
+              # (shares of the wall time; read+skin and track_hand run on their own thread,
+              # overlapping object_pose, so the shares add up to more than 1)
+              "concurrent_stages": [["read+skin", "track_hand"], ["object_pose"]],
               "skin": sk.as_dict(), "planes": len(planes), "object_hypotheses_mean_fit_mm": hyp_scores, "tracking": dict(tracker.stats),
               "states": {"segments": seg["segments"], "transitions": seg["transitions"],
                          "change_points": seg["change_points"], "ranges": st_ranges},
@@ -451,6 +459,150 @@ def _track_object(h, k, pts, obj, mg, a_init, hand=None, floor=None, solids=()):
 MIN_EIG = 0.02
 SUB = 550             # scan points per frame and hypothesis
 PLANE_TOL = 0.008     # metres, the least distance from a background plane (grows with the depth noise)
+
+
+@contextlib.contextmanager
+def _single_threaded_blas():
+    """numpy's and scipy's bundled OpenBLAS limited to one thread while training runs hand tracking
+    and object registration on the two cores (their matrices are small: two BLAS threads per
+    process on top oversubscribe the cores, 26 % slower here). The libraries' own
+    ``*set_num_threads`` through ctypes, restored afterwards; nothing happens where they are not
+    found (another BLAS, or ``OPENBLAS_NUM_THREADS`` set by the user, which is kept)."""
+    import ctypes
+    import glob
+
+    found = []
+    if "OPENBLAS_NUM_THREADS" not in os.environ:
+        import scipy
+
+        for mod in (np, scipy):
+            for path in sorted(glob.glob(os.path.join(os.path.dirname(mod.__file__), "..", mod.__name__ + ".libs",
+                                                      "*openblas*"))):
+                try:
+                    lib = ctypes.CDLL(path)
+                except OSError:
+                    continue
+                for pre, suf in (("scipy_openblas_", "64_"), ("scipy_openblas_", ""), ("openblas_", "")):
+                    get = getattr(lib, f"{pre}get_num_threads{suf}", None)
+                    put = getattr(lib, f"{pre}set_num_threads{suf}", None)
+                    if get is not None and put is not None:
+                        found.append((put, int(get())))
+                        put(1)
+                        break
+    try:
+        yield
+    finally:
+        for put, n in found:
+            put(n)
+
+
+def _track_hands(cap, sk, tracker, hm, frames, x0, rgb0, dep0, label_at, key_x, emit) -> None:
+    """Skin segmentation and hand tracking of every frame in order; ``emit(k, mask, x, n_raw)``
+    after each (False from it stops). Finally ``emit(None, ...)`` with the tracker's stats and the
+    stage times."""
+    xs = []
+    t_read = t_track = 0.0
+    for k, i in enumerate(frames):
+        a = time.perf_counter()
+        rgb, dep = (rgb0, dep0) if k == 0 else (cap.color(i), cap.depth(i))
+        roi = _hand_roi(cap, hm, xs[-2:] if xs else [x0])
+        mask = sk.segment(rgb, dep, roi)
+        t_read += time.perf_counter() - a
+        a = time.perf_counter()
+        if i in label_at:
+            x = key_x[i].copy()
+            obs = tracker.observe(mask, dep, x)
+        else:
+            xp = predict(xs[-2:]) if len(xs) >= 2 else xs[-1]
+            tracker.at_frame(i)
+            x, obs = tracker.step(xp, xs[-1], mask, dep)
+        xs.append(x)
+        t_track += time.perf_counter() - a
+        if emit(k, mask, x, int(obs.n_raw)) is False:
+            return
+    emit(None, dict(tracker.stats), (t_read, t_track), 0)
+
+
+class _HandTracking:
+    """:func:`_track_hands` ahead of the object registration, on the second core: in a forked
+    process where the platform forks (the tracker is numpy and scipy only; one Python process
+    cannot run both on two cores, its lock serialises them), else on a thread. Both go in frame
+    order from the same start, so the result is the same as tracking in the main loop. ``get(k)``
+    returns frame k's (skin mask, hand pose) and re-raises the tracker's error, if any."""
+
+    def __init__(self, cap, sk, tracker, hm, frames, x0, rgb0, dep0, label_at, key_x, ahead: int = 8):
+        import multiprocessing as mp
+
+        self.args = (cap, sk, tracker, hm, frames, x0, rgb0, dep0, label_at, key_x)
+        self.tracker = tracker
+        self.n_raw = np.zeros(len(frames), int)
+        self.t_read = self.t_track = 0.0
+        self.shape = (cap.height, cap.width)
+        fork = "fork" in mp.get_all_start_methods() and os.environ.get("HOCONV_TRAIN_THREADS") != "1"
+        if fork:
+            ctx = mp.get_context("fork")
+            self.q = ctx.Queue(maxsize=ahead)
+            self.halt = ctx.Event()
+            self.worker = ctx.Process(target=self._run, name="hoconv-hand-tracking", daemon=True)
+        else:
+            self.q = queue.Queue(maxsize=ahead)
+            self.halt = threading.Event()
+            self.worker = threading.Thread(target=self._run, name="hoconv-hand-tracking", daemon=True)
+        self.worker.start()
+
+    def _put(self, item) -> bool:
+        while not self.halt.is_set():
+            try:
+                self.q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _run(self):
+        def emit(k, mask, x, n):
+            if k is None:
+                return self._put((None, "done", mask, x))
+            return self._put((k, np.packbits(mask), x, n))
+        try:
+            _track_hands(*self.args, emit)
+        except BaseException as e:  # noqa: BLE001 - handed to the consumer, which re-raises it
+            path = getattr(e, "path", None)
+            self._put((None, "error", (type(e).__name__, str(e), isinstance(e, InputError),
+                                       str(path) if path is not None else None), None))
+
+    def get(self, k: int):
+        while True:
+            try:
+                item = self.q.get(timeout=1.0)
+                break
+            except queue.Empty:
+                if not self.worker.is_alive():
+                    raise RuntimeError("the hand-tracking worker stopped unexpectedly") from None
+        got, a, b, c = item
+        if got is None and a == "error":
+            name, msg, is_input, path = b
+            if is_input:
+                raise InputError(msg.split(": ", 1)[1] if path and msg.startswith(path + ": ") else msg, path)
+            raise RuntimeError(f"hand tracking failed: {name}: {msg}")
+        assert got == k, (got, k)
+        mask = np.unpackbits(a, count=self.shape[0] * self.shape[1]).reshape(self.shape).astype(bool)
+        self.n_raw[k] = c
+        return mask, b
+
+    def finish(self):
+        """The tracker's statistics and stage times, after the last frame."""
+        got, a, stats, times = self.q.get(timeout=60.0)
+        if got is None and a == "error":
+            raise RuntimeError(f"hand tracking failed: {stats}")
+        self.tracker.stats.update(stats)
+        self.t_read, self.t_track = times
+
+    def stop(self):
+        self.halt.set()
+        self.worker.join(timeout=5.0)
+        if hasattr(self.worker, "terminate") and self.worker.is_alive():
+            self.worker.terminate()
 
 
 def _prune(hyps, k, window: int = 15):

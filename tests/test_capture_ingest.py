@@ -206,6 +206,36 @@ def test_no_peeking(trained, camera_capture, tmp_path):
     assert out2.read_bytes() == out.read_bytes()
 
 
+def test_tracking_in_one_process_without_the_frame_cache_gives_the_same_package(trained, camera_capture,
+                                                                                   tmp_path, monkeypatch):
+    """Hand tracking runs in a forked process ahead of the object registration, on frames the
+    capture check decoded once: the same package, byte for byte, as tracking on a thread of the
+    one process with every frame read from disk when it is needed."""
+    out, _ = trained
+    monkeypatch.setenv("HOCONV_TRAIN_THREADS", "1")
+    monkeypatch.setenv("HOCONV_FRAME_CACHE_MB", "0")
+    assert not capmod.open_capture(camera_capture).cache
+    out2 = tmp_path / "camera.hopkg"
+    assert main(["-q", "train", str(camera_capture), "-o", str(out2)]) == 0
+    assert out2.read_bytes() == out.read_bytes()
+
+
+@pytest.mark.parametrize("threads", ["0", "1"])
+def test_an_error_in_hand_tracking_reaches_the_user(small, tmp_path, capsys, monkeypatch, threads):
+    """An error raised while tracking the hand (in the worker process or thread) is the command's
+    error: one line, exit 2, no package."""
+    from hoconv.errors import InputError
+    from hoconv_plugins.capture_ingest import tracking
+
+    def broken(self, *a, **k):
+        raise InputError("depth frame has no finite values", small / "depth" / "000003.png")
+    monkeypatch.setattr(tracking.Tracker, "step", broken)
+    monkeypatch.setenv("HOCONV_TRAIN_THREADS", threads)
+    err = _err(capsys, ["train", str(small), "-o", str(tmp_path / "x.hopkg")])
+    assert "000003.png" in err and "no finite values" in err
+    assert not (tmp_path / "x.hopkg").exists()
+
+
 def test_bundled_package_rebuilds(tmp_path):
     import importlib.util
     spec = importlib.util.spec_from_file_location("build_packages", Path(__file__).resolve().parents[1] /

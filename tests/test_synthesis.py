@@ -168,6 +168,45 @@ def test_contact_key_pose_reaches_the_target_without_entering_a_box():
     assert info["penetration"] < 0.002
 
 
+def test_closest_points_on_triangles_match_a_reference_in_every_region():
+    import trimesh.triangles
+    rng = np.random.default_rng(3)
+    tri = rng.normal(size=(4000, 3, 3))
+    p = rng.normal(size=(4000, 3)) * 2.0  # far and near: every vertex, edge and face region
+    np.testing.assert_allclose(geo.closest_on_triangles(tri, p), trimesh.triangles.closest_point(tri, p),
+                               rtol=0, atol=1e-12)
+    one = np.repeat(np.array([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]]), 4, axis=0)
+    got = geo.closest_on_triangles(one, np.array([[0.0, 0, 1], [0.5, -1, 0], [2, 2, 0], [0.2, 0.2, 0.5]]))
+    np.testing.assert_allclose(got, [[0, 0, 0], [0.5, 0, 0], [0.5, 0.5, 0], [0.2, 0.2, 0]], rtol=0, atol=1e-15)
+
+
+def test_signed_distance_is_exact_and_one_lipschitz():
+    """The distance the contact and clearing solves minimise moves no faster than the point (in
+    float64: open3d's float32 closest point broke this by up to micrometres, which stalled the
+    solver at different poses for the same animation from glTF and USD), with the sign of the side
+    and its gradient pointing away from the surface."""
+    import trimesh
+    box = trimesh.creation.box(extents=(0.09, 0.008, 0.18))  # a phone half: large triangles
+    sdf = geo.ObjectSDF([("body", np.asarray(box.vertices), np.asarray(box.faces))])
+    rng = np.random.default_rng(0)
+    P = rng.uniform(-1, 1, (2000, 3)) * [0.05, 0.006, 0.1]
+    step = rng.normal(size=P.shape)
+    step *= 1e-7 / np.linalg.norm(step, axis=1, keepdims=True)
+    tf = np.eye(4)[None]
+    d0, g0 = sdf.sd_grad(P, tf, margin=None)
+    d1 = sdf.sd(P + step, tf)
+    assert np.max(np.abs(d1 - d0)) <= 1e-7 + 1e-10
+    half = np.array([0.045, 0.004, 0.09])
+    inside = np.all(np.abs(P) < half, axis=1)
+    np.testing.assert_array_equal(d0 < 0, inside)
+    want = np.where(inside, -np.min(half - np.abs(P), axis=1), None)
+    np.testing.assert_allclose(d0[inside], want[inside].astype(float), rtol=0, atol=1e-12)
+    # the gradient: a unit vector along which the distance grows at rate 1
+    np.testing.assert_allclose(np.linalg.norm(g0, axis=1), 1.0, atol=1e-9)
+    d2 = sdf.sd(P + 1e-6 * g0, tf)
+    np.testing.assert_allclose(d2 - d0, 1e-6, atol=1e-9)
+
+
 # --- passes are plugins -------------------------------------------------------------------------------
 def test_default_pass_order_and_a_registered_third_party_pass_runs_in_order():
     from hoconv import hookimpl

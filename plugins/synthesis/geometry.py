@@ -326,24 +326,24 @@ def closest_on_triangles(tri, p) -> np.ndarray:
     vc = d1 * d4 - d3 * d2
     vb = d5 * d2 - d1 * d6
     va = d3 * d6 - d5 * d4
-    with np.errstate(divide="ignore", invalid="ignore"):
-        v_ab = d1 / (d1 - d3)
-        w_ac = d2 / (d2 - d6)
-        w_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
-        den = va + vb + vc
-        v_in, w_in = vb / den, vc / den
-    conds = [(d1 <= 0) & (d2 <= 0),
-             (d3 >= 0) & (d4 <= d3),
-             (vc <= 0) & (d1 >= 0) & (d3 <= 0),
-             (d6 >= 0) & (d5 <= d6),
-             (vb <= 0) & (d2 >= 0) & (d6 <= 0),
-             (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)]
-    region = np.select(conds, np.arange(6), 6)
-    out = a + ab * np.nan_to_num(v_in)[:, None] + ac * np.nan_to_num(w_in)[:, None]
-    for r, q in ((0, a), (1, b), (2, a + ab * np.nan_to_num(v_ab)[:, None]), (3, c),
-                 (4, a + ac * np.nan_to_num(w_ac)[:, None]), (5, b + (c - b) * np.nan_to_num(w_bc)[:, None])):
-        m = region == r
-        out[m] = q[m]
+    def ratio(num, den):  # num / den, 0 where den is 0 (that region is never chosen there)
+        return num / np.where(den == 0.0, 1.0, den)
+
+    den = va + vb + vc
+    out = a + ab * ratio(vb, den)[:, None] + ac * ratio(vc, den)[:, None]  # the face (region 6)
+    # the Voronoi regions in reverse order of the book's tests, so that the first that holds wins
+    m = (va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0)
+    out[m] = (b + (c - b) * ratio(d4 - d3, (d4 - d3) + (d5 - d6))[:, None])[m]
+    m = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+    out[m] = (a + ac * ratio(d2, d2 - d6)[:, None])[m]
+    m = (d6 >= 0) & (d5 <= d6)
+    out[m] = c[m]
+    m = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+    out[m] = (a + ab * ratio(d1, d1 - d3)[:, None])[m]
+    m = (d3 >= 0) & (d4 <= d3)
+    out[m] = b[m]
+    m = (d1 <= 0) & (d2 <= 0)
+    out[m] = a[m]
     return out
 
 
@@ -390,6 +390,20 @@ class ObjectSDF:
         fn = cp["primitive_normals"].numpy().astype(np.float64)
         grad = np.where((dist > 1e-9)[:, None], v / np.maximum(dist, 1e-30)[:, None] * sign[:, None], fn)
         return sign * dist, grad
+
+    def depth_inside(self, k: int, local) -> np.ndarray:
+        """(N,) how deep points (N, 3) in part ``k``'s frame lie inside it (0 outside): the side
+        first (cheap ray parity), the exact distance (:meth:`_query`) only for the points inside."""
+        local = np.asarray(local, dtype=np.float64)
+        out = np.zeros(len(local))
+        if not len(local):
+            return out
+        o3 = self._o3d
+        q = o3.core.Tensor(np.ascontiguousarray(local, dtype=np.float32))
+        inside = np.flatnonzero(self.scenes[k].compute_occupancy(q, nsamples=3).numpy() > 0.5)
+        if len(inside):
+            out[inside] = np.maximum(0.0, -self._query(k, local[inside])[0])
+        return out
 
     def sd(self, points, part_tf, margin: float | None = None) -> np.ndarray:
         """(N,) signed distance of object-frame points; with ``margin`` points farther than that

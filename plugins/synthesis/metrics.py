@@ -131,8 +131,7 @@ class Penetration:
                     fids[k].append(np.broadcast_to(fr[:, None], sel.shape)[sel])
         for k in range(K):
             if locs[k]:
-                d = self.sdf._query(k, np.concatenate(locs[k]))[0]
-                np.maximum.at(out, np.concatenate(fids[k]), np.maximum(0.0, -d))
+                np.maximum.at(out, np.concatenate(fids[k]), self.sdf.depth_inside(k, np.concatenate(locs[k])))
         return out
 
 
@@ -145,7 +144,9 @@ def batched_sd(sdf, points, frames, part_tf, margin) -> np.ndarray:
         lo, hi = sdf.bounds[k]
         sel = np.all((local > lo - margin) & (local < hi + margin), axis=1)
         if sel.any():
-            out[sel] = np.minimum(out[sel], sdf._query(k, local[sel])[0])
+            # (a cull with centimetres of slack: open3d's float32 distance is plenty)
+            d = sc.compute_signed_distance(sdf._o3d.core.Tensor(local[sel].astype(np.float32)), nsamples=3).numpy()
+            out[sel] = np.minimum(out[sel], d.astype(np.float64))
     return out
 
 

@@ -308,3 +308,34 @@ def test_a_tracker_jump_in_a_replayed_finger_angle_is_low_passed():
     slow[:, 3] = np.linspace(0.0, 0.3, 13)  # 0.75 rad/s
     seg = place_segments(_replay_scene(wrist, slow, rel), dict(DEFAULTS))[0][0]
     np.testing.assert_allclose(seg.poses[:, 6:], smooth_replay(slow, 1), atol=1e-12)
+
+
+def test_a_contact_inside_a_replay_starts_from_it_only_if_the_replay_does_that_contact(rig):
+    """The replayed transition's pose is the first seed of a contact it is making (its tip near
+    the target); a replay doing something else there (reaching for another part) is no seed: the
+    state's observed poses are."""
+    from hoconv_plugins.synthesis.keyposes import DEFAULTS, contact_seeds, warm_start
+    from hoconv_plugins.synthesis.state import Segment, SynthState
+    tip = JOINT_INDEX["index_tip"]
+    base = np.zeros(26)
+    jw = geo.joint_world(rig, base[None], np.eye(3))[0]
+    target = jw[tip, :3, 3] + [0.0, 0.0, 0.004]
+    wrist = np.repeat(np.eye(4)[None], 3, 0)
+    arrays = {"prior/s/angles": np.zeros((3, 20)), "prior/s/wrist": wrist,
+              "prior/s/joints": np.repeat(jw[None, :, :3, 3], 3, 0)}
+    pkg = SimpleNamespace(states=[{"name": "s"}], arrays=arrays, path=None)
+    state = SynthState(track=None, package=pkg, rig=rig, demonstrator=rig, hand=rig, ref=np.eye(3), options={})
+    c = SimpleNamespace(finger="index", time=1.0, frame=30, target_obj=target)
+    ws = warm_start(pkg, "s", c, np.eye(3))
+
+    def seg(offset):
+        poses = np.repeat(base[None], 5, 0)
+        poses[:, 0] += offset  # the replayed wrist this far along x
+        return Segment(0.5, 1.5, np.linspace(0.5, 1.5, 5), poses, poses[-1].copy(), {})
+
+    near = contact_seeds(state, [seg(0.01)], c, "s", dict(DEFAULTS))
+    assert len(near) == 2 and near[0][0] == pytest.approx(0.01) and np.allclose(near[1], ws)
+    far = contact_seeds(state, [seg(0.08)], c, "s", dict(DEFAULTS))
+    assert len(far) == 1 and np.allclose(far[0], ws)
+    outside = contact_seeds(state, [seg(0.0)], SimpleNamespace(**{**vars(c), "time": 1.8}), "s", dict(DEFAULTS))
+    assert len(outside) == 1

@@ -269,6 +269,24 @@ def solve_contact(state: SynthState, hand, contact, seeds, opts, surface, sdf, p
     return best[0], best[1]
 
 
+def contact_seeds(state: SynthState, segs, contact, state_name, opts) -> list[np.ndarray]:
+    """Starting poses (26,) of a contact solve, best first: the pose of a replayed transition at
+    the contact's time if the contact lies inside one and the replay is doing that contact (its
+    tip within ``segment_seed_reach`` of the target), then the state's observed poses
+    (:func:`warm_start`). A press just before a replayed reach for another part (the phone's last
+    key before the hand goes for the display: its replay pose 82 mm from the key, the hand in the
+    phone) starts from the observed poses alone."""
+    seeds = [warm_start(state.package, state_name, contact, state.ref)]
+    tip = JOINT_INDEX[f"{contact.finger}_tip"]
+    for g in segs:
+        if g.start <= contact.time <= g.end:
+            sp = _segment_pose(g, contact.time)
+            reach = np.linalg.norm(geo.joint_world(state.hand, sp[None], state.ref)[0, tip, :3, 3] - contact.target_obj)
+            if reach <= opts["segment_seed_reach"]:
+                seeds.insert(0, sp)
+    return seeds
+
+
 def check_reach(contact, info, opts, warnings: list, path=None):
     """Unreachable: the tip misses the target by more than ``tip_tolerance``, or reaching it
     moves the wrist more than ``max_wrist_move`` from every observed pose of that state."""
@@ -297,18 +315,7 @@ def keyposes(**options):
         surface = geo.HandSurface(state.hand)
         for c in track.contacts:
             st = _nearest_state(track, c.frame)
-            seeds = [warm_start(pkg, st, c, state.ref)]
-            tip = JOINT_INDEX[f"{c.finger}_tip"]
-            for g in segs:
-                if g.start <= c.time <= g.end:
-                    # the replay's pose at the contact, if the replay is doing that contact (its
-                    # tip near the target): a press just before a replayed reach for another part
-                    # (the phone's last key before the hand goes for the display) starts from the
-                    # observed poses of the state instead
-                    sp = _segment_pose(g, c.time)
-                    reach = np.linalg.norm(geo.joint_world(state.hand, sp[None], state.ref)[0, tip, :3, 3] - c.target_obj)
-                    if reach <= opts["segment_seed_reach"]:
-                        seeds.insert(0, sp)
+            seeds = contact_seeds(state, segs, c, st, opts)
             # in the demonstrator's anatomy the smooth part only (tip on the target, close to the
             # observed poses): the skin is kept out of the object on the output rig (retarget pass)
             x, info = solve_contact(state, state.hand, c, seeds[:1], opts, surface, None)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import os
 import queue
+import sys
 import threading
 import time
 import warnings
@@ -525,7 +526,7 @@ def _track_hands(cap, sk, tracker, hm, frames, x0, rgb0, dep0, label_at, key_x, 
 
 class _HandTracking:
     """:func:`_track_hands` ahead of the object registration, on the second core: in a forked
-    process where the platform forks (the tracker is numpy and scipy only; one Python process
+    process on Linux (the tracker is numpy and scipy only; one Python process
     cannot run both on two cores, its lock serialises them), else on a thread. Both go in frame
     order from the same start, so the result is the same as tracking in the main loop. ``get(k)``
     returns frame k's (skin mask, hand pose) and re-raises the tracker's error, if any."""
@@ -538,7 +539,9 @@ class _HandTracking:
         self.n_raw = np.zeros(len(frames), int)
         self.t_read = self.t_track = 0.0
         self.shape = (cap.height, cap.width)
-        fork = "fork" in mp.get_all_start_methods() and os.environ.get("HOCONV_TRAIN_THREADS") != "1"
+        # fork on Linux only (macOS's system libraries are not fork-safe; Windows has no fork)
+        fork = sys.platform.startswith("linux") and "fork" in mp.get_all_start_methods() \
+            and os.environ.get("HOCONV_TRAIN_THREADS") != "1"
         if fork:
             ctx = mp.get_context("fork")
             self.q = ctx.Queue(maxsize=ahead)

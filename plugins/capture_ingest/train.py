@@ -23,7 +23,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from hoconv import __version__
-from hoconv.errors import InputError
+from hoconv.errors import HoconvError, InputError
 from hoconv.hand import JOINTS
 from hoconv.progress import Progress
 
@@ -118,11 +118,7 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
     # the hand of frame k+1 does not depend on the object of frame k: hand tracking runs on the
     # second core (a forked process, :class:`_HandTracking`), ahead of the object registration,
     # both in frame order, so the result is the same as one after the other
-    blas = _single_threaded_blas()
-    blas.__enter__()
-    hands = None
-    try:
-        hands = _HandTracking(cap, sk, tracker, hm, F, x0, rgb0, dep0, label_at, key_x)
+    with _single_threaded_blas(), _HandTracking(cap, sk, tracker, hm, F, x0, rgb0, dep0, label_at, key_x) as hands:
         with Progress(T, "train: track hand + object", enabled=progress) as bar:
             for k, i in enumerate(F):
                 mask, x = hands.get(k)
@@ -166,10 +162,6 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
                 tt += time.perf_counter() - a
                 bar.update()
         hands.finish()
-    finally:
-        if hands is not None:
-            hands.stop()
-        blas.__exit__(None, None, None)
     hand_pts[:] = hands.n_raw
     tm["read+skin"] = hands.t_read
     th = hands.t_track
@@ -320,8 +312,8 @@ def run(capture_dir, *, progress: bool | None = None, report_dir=None) -> tuple:
     report = {"capture": str(cap.root), "frames": T, "seconds": round(total, 3), "fps": round(T / max(total, 1e-9), 3),
               "stages": {k: round(v, 4) for k, v in tm.items()},
               "stage_share": {k: round(v / total, 4) for k, v in tm.items()},
-              # (shares of the wall time; read+skin and track_hand run on their own thread,
-              # overlapping object_pose, so the shares add up to more than 1)
+              # (shares of the wall time; read+skin and track_hand run in their own process (or
+              # thread), overlapping object_pose, so the shares add up to more than 1)
               "concurrent_stages": [["read+skin", "track_hand"], ["object_pose"]],
               "skin": sk.as_dict(), "planes": len(planes), "object_hypotheses_mean_fit_mm": hyp_scores, "tracking": dict(tracker.stats),
               "states": {"segments": seg["segments"], "transitions": seg["transitions"],
@@ -570,9 +562,8 @@ class _HandTracking:
         try:
             _track_hands(*self.args, emit)
         except BaseException as e:  # noqa: BLE001 - handed to the consumer, which re-raises it
-            path = getattr(e, "path", None)
-            self._put((None, "error", (type(e).__name__, str(e), isinstance(e, InputError),
-                                       str(path) if path is not None else None), None))
+            # a user's error as it is (it pickles with its path), anything else described
+            self._put((None, "error", e if isinstance(e, HoconvError) else f"{type(e).__name__}: {e}", None))
 
     def get(self, k: int):
         while True:
@@ -584,24 +575,31 @@ class _HandTracking:
                     raise RuntimeError("the hand-tracking worker stopped unexpectedly") from None
         got, a, b, c = item
         if got is None and a == "error":
-            name, msg, is_input, path = b
-            if is_input:
-                raise InputError(msg.split(": ", 1)[1] if path and msg.startswith(path + ": ") else msg, path)
-            raise RuntimeError(f"hand tracking failed: {name}: {msg}")
+            self._raise(b)
         assert got == k, (got, k)
         mask = np.unpackbits(a, count=self.shape[0] * self.shape[1]).reshape(self.shape).astype(bool)
         self.n_raw[k] = c
         return mask, b
 
+    @staticmethod
+    def _raise(err):
+        if isinstance(err, BaseException):
+            raise err
+        raise RuntimeError(f"hand tracking failed: {err}")
+
     def finish(self):
         """The tracker's statistics and stage times, after the last frame."""
         got, a, stats, times = self.q.get(timeout=60.0)
         if got is None and a == "error":
-            raise RuntimeError(f"hand tracking failed: {stats}")
+            self._raise(stats)
         self.tracker.stats.update(stats)
         self.t_read, self.t_track = times
 
-    def stop(self):
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        """Stops the worker (at the end, or on an error in either side)."""
         self.halt.set()
         self.worker.join(timeout=5.0)
         if hasattr(self.worker, "terminate") and self.worker.is_alive():

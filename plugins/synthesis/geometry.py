@@ -370,8 +370,9 @@ class ObjectSDF:
     def __len__(self):
         return len(self.scenes)
 
-    def _query(self, k: int, local) -> tuple[np.ndarray, np.ndarray]:
-        """(signed distance (N,), its gradient (N, 3)) of points (N, 3) in part ``k``'s frame.
+    def _query(self, k: int, local, inside=None) -> tuple[np.ndarray, np.ndarray]:
+        """(signed distance (N,), its gradient (N, 3)) of points (N, 3) in part ``k``'s frame
+        (``inside`` (N,) bool: their side, when the caller knows it already).
 
         open3d finds the closest triangle and the side (ray parity, ``compute_occupancy``, 3
         rays); the closest point on that triangle is then computed again in float64: open3d's own
@@ -382,7 +383,9 @@ class ObjectSDF:
         o3 = self._o3d
         sc = self.scenes[k]
         q = o3.core.Tensor(np.ascontiguousarray(local, dtype=np.float32))
-        sign = np.where(sc.compute_occupancy(q, nsamples=3).numpy() > 0.5, -1.0, 1.0)
+        if inside is None:
+            inside = sc.compute_occupancy(q, nsamples=3).numpy() > 0.5
+        sign = np.where(inside, -1.0, 1.0)
         cp = sc.compute_closest_points(q)
         c = closest_on_triangles(self.triangles[k][cp["primitive_ids"].numpy().astype(np.int64)], local)
         v = local - c
@@ -402,7 +405,7 @@ class ObjectSDF:
         q = o3.core.Tensor(np.ascontiguousarray(local, dtype=np.float32))
         inside = np.flatnonzero(self.scenes[k].compute_occupancy(q, nsamples=3).numpy() > 0.5)
         if len(inside):
-            out[inside] = np.maximum(0.0, -self._query(k, local[inside])[0])
+            out[inside] = np.maximum(0.0, -self._query(k, local[inside], np.ones(len(inside), bool))[0])
         return out
 
     def sd(self, points, part_tf, margin: float | None = None) -> np.ndarray:

@@ -243,18 +243,14 @@ def solve_contact(state: SynthState, hand, contact, seeds, opts, surface, sdf, p
         if normals is not None:
             x, _ = geo.solve_pose(hand, seed, state.ref, tips={tip: contact.target_obj}, prior=prior,
                                   normals=normals, iters=opts.get("iterations", 15))
-        if sdf is not None and CONTACT_STEPS:
-            # the skin kept out in short well-conditioned steps, each pulled towards the last
-            # (continuous in the input, like the clearing solve)
-            for _step in range(CONTACT_STEPS):
-                x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=x, sdf=sdf,
-                                         part_tf=part_tf, surface=surface, clearance=opts["clearance"],
-                                         exclude_from_pen=(tip,), normals=normals, iters=opts.get("iterations", 15),
-                                         prior_weight=CONTACT_PRIOR_WEIGHT)
-        else:
-            x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=prior, sdf=sdf,
-                                     part_tf=part_tf, surface=surface, clearance=opts["clearance"],
-                                     exclude_from_pen=(tip,), normals=normals, iters=opts.get("iterations", 15))
+        # with the object: the skin kept out in short well-conditioned steps, each pulled towards
+        # the last (continuous in the input, like the clearing solve); without: one solve
+        stepped = sdf is not None and CONTACT_STEPS > 0
+        for _step in range(CONTACT_STEPS if stepped else 1):
+            x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=x if stepped else prior,
+                                     sdf=sdf, part_tf=part_tf, surface=surface, clearance=opts["clearance"],
+                                     exclude_from_pen=(tip,), normals=normals, iters=opts.get("iterations", 15),
+                                     prior_weight=CONTACT_PRIOR_WEIGHT if stepped else None)
         if info["tip_error"] > opts["tip_tolerance"] * 0.5:
             x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=prior, sdf=sdf,
                                      part_tf=part_tf, surface=surface, clearance=opts["clearance"],

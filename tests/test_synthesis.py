@@ -86,6 +86,39 @@ def test_blend_pass_replays_the_transition_and_blends_to_the_next():
     assert abs(st.poses[-1, 6] - theta1[6]) == pytest.approx(abs(gap) / (1 + 10 * 10))
 
 
+def test_a_contact_inside_a_replay_is_met_fingers_released_quickly_wrist_over_the_segment():
+    from hoconv_plugins.synthesis.blend import window
+    times = np.linspace(0.0, 1.0, 11)
+    replay = np.zeros((11, 26))
+    seg = Segment(0.0, 1.0, times, replay, np.zeros(26))
+    key = np.zeros(26)
+    key[0], key[6] = 0.02, 0.5          # wrist x 2 cm, first finger angle 0.5 rad
+    st = blend(alpha=10.0, release=0.3, clear=False)(
+        _state(times, keys=[Key(0.0, "contact", key)], segments=[seg], poses=np.zeros((11, 26))))
+    # the segment starts at the contact (a replay cut there): its pose exactly
+    np.testing.assert_allclose(st.poses[0], key, atol=1e-15)
+    # the wrist's correction fades (raised cosine) to the segment's end, the finger's by 0.3 s
+    np.testing.assert_allclose(st.poses[:, 0], 0.02 * (0.5 + 0.5 * np.cos(np.pi * times)), atol=1e-15)
+    np.testing.assert_allclose(st.poses[:, 6], 0.5 * window(times, 0.0, 0.0, 0.3), atol=1e-15)
+    assert np.all(st.poses[3:, 6] == 0.0) and st.poses[2, 6] > 0.0
+    np.testing.assert_allclose(window(np.array([0.0, 0.5, 1.0, 1.5, 2.0, 2.5]), 0.0, 1.0, 2.0),
+                               [0.0, 0.5, 1.0, 0.5, 0.0, 0.0], atol=1e-15)
+
+
+def test_a_replay_is_cut_at_the_contacts_before_and_after_its_midpoint():
+    from hoconv_plugins.synthesis.keyposes import cut_at_contacts
+    placed = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    poses = np.repeat((10.0 * placed)[:, None], 26, axis=1)
+    t, p = cut_at_contacts(placed, poses, 2.2, [0.25, 0.5, 3.5, 3.75, 9.0])
+    np.testing.assert_allclose(t, [0.5, 1.0, 2.0, 3.0, 3.5])
+    np.testing.assert_allclose(p[:, 0], [5.0, 10.0, 20.0, 30.0, 35.0])
+    # contacts outside it, or on its ends: the replay as placed
+    for cts in ([], [-1.0, 5.0], [0.0, 4.0]):
+        t, p = cut_at_contacts(placed, poses, 2.2, cts)
+        np.testing.assert_array_equal(t, placed)
+        np.testing.assert_array_equal(p, poses)
+
+
 # --- object track ------------------------------------------------------------------------------------
 def test_articulation_values_revolute_and_prismatic():
     from hoconv import so3
@@ -131,6 +164,21 @@ def test_track_of_the_tiny_phone(tmp_path):
     assert 0.3 < tr.transitions[0].midpoint < 1.1
     assert len(tr.contacts) == 1 and tr.contacts[0].finger == "thumb"
     assert tr.times[tr.contacts[0].frame] == pytest.approx(tr.contacts[0].time)
+
+
+def test_a_contact_a_hair_off_a_frame_is_at_that_frame(tmp_path):
+    """Contact times written with 6 decimals (2.366667 s, 3e-7 s off the frame at 71/30 s) become
+    that frame: two frame times that close would be one at the output's float32 precision."""
+    from hoconv import package, read
+    from hoconv_plugins.synthesis.track import object_track
+    src = tiny_phone(tmp_path / "p.glb", contacts=[{"time": 1.366667, "finger": "thumb", "target": "key_5"},
+                                                   {"time": 1.61, "finger": "thumb", "target": "key_5"}])
+    tr = object_track(read(src), package.load(PACKAGE))
+    assert np.all(np.diff(tr.times.astype(np.float32)) > 0)
+    assert tr.contacts[0].time == tr.times[tr.contacts[0].frame] == pytest.approx(41 / 30, abs=1e-9)
+    assert tr.contacts[1].time == tr.times[tr.contacts[1].frame] == 1.61   # 3.3 ms off: a frame of its own
+    off_grid = np.abs(tr.times * 30.0 - np.round(tr.times * 30.0)) > 1e-6
+    np.testing.assert_array_equal(tr.times[off_grid], [1.61])
 
 
 # --- retarget, key poses ---------------------------------------------------------------------------

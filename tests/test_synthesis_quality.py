@@ -267,7 +267,7 @@ def _replay_scene(wrist, angles, rel):
     pkg = SimpleNamespace(transitions=[{"from": "a", "to": "b", "duration": float(rel[-1] - rel[0])}], arrays=arrays)
     times = np.linspace(0.0, 2.0, 61)
     tr = SimpleNamespace(src="a", dst="b", start=0.8, end=0.8 + float(rel[-1] - rel[0]), midpoint=1.0)
-    track = SimpleNamespace(times=times, transitions=[tr])
+    track = SimpleNamespace(times=times, transitions=[tr], contacts=())
     return SynthState(track=track, package=pkg, rig=None, demonstrator=None, hand=None, ref=np.eye(3), options={})
 
 
@@ -339,3 +339,20 @@ def test_a_contact_inside_a_replay_starts_from_it_only_if_the_replay_does_that_c
     assert len(far) == 1 and np.allclose(far[0], ws)
     outside = contact_seeds(state, [seg(0.0)], SimpleNamespace(**{**vars(c), "time": 1.8}), "s", dict(DEFAULTS))
     assert len(outside) == 1
+
+
+@pytest.mark.parametrize("example", ["phone_dial", "camera_zoom", "cup_pour", "pestle_crush"])
+def test_bundled_examples_meet_the_quality_targets(tmp_path, example):
+    """Issue 5's figures on the bundled examples with the bundled packages: every contact within
+    1 mm, penetration at most 2 mm (at most 0.5 mm mean of the per-frame maxima), no slip over
+    2 mm while the object is carried."""
+    from pathlib import Path
+
+    from hoconv import api
+    src = Path(__file__).resolve().parents[1] / "examples" / f"{example}.glb"
+    out = tmp_path / "out.glb"
+    api.convert(src, out)
+    m = api.read(out).summary()["hoconv"]["metrics"]
+    assert m["contact_error_mm"] <= 1.0
+    assert m["penetration_max_mm"] <= 2.0 and m["penetration_mean_mm"] <= 0.5, m
+    assert m["slip_mm"] <= 2.0

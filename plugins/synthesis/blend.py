@@ -31,7 +31,7 @@ import numpy as np
 from .interpolate import clear_intervals, in_segment, sample_replay
 from .state import SynthState, replace
 
-DEFAULTS = {"alpha": 10.0, "clear": True}
+DEFAULTS = {"alpha": 10.0, "clear": True, "release": 0.3}
 
 
 def eq3(theta0, replay_increments, theta1, alpha: float) -> np.ndarray:
@@ -42,9 +42,20 @@ def eq3(theta0, replay_increments, theta1, alpha: float) -> np.ndarray:
     return d - alpha * r / (1.0 + n * alpha)
 
 
+def window(t, a: float, tc: float, b: float) -> np.ndarray:
+    """Raised cosine over times ``t``: 0 at ``a`` and ``b`` (and outside), 1 at ``tc``
+    (``a <= tc <= b``; an end that coincides with ``tc`` is 1 there)."""
+    t = np.asarray(t, dtype=np.float64)
+    up = np.where(tc - a > 1e-9, (t - a) / max(tc - a, 1e-9), 1.0)
+    down = np.where(b - tc > 1e-9, (b - t) / max(b - tc, 1e-9), 1.0)
+    w = np.where(t <= tc, up, down)
+    return np.where((t < a - 1e-9) | (t > b + 1e-9), 0.0, 0.5 - 0.5 * np.cos(np.pi * np.clip(w, 0.0, 1.0)))
+
+
 def blend(**options):
     opts = {**DEFAULTS, **{k: v for k, v in options.items() if k in DEFAULTS and v is not None}}
     alpha = float(opts["alpha"])
+    release = float(opts["release"])
     if not np.isfinite(alpha) or alpha < 0:
         from hoconv.errors import UsageError
         raise UsageError(f"--alpha must be a number >= 0, not {alpha}")
@@ -60,7 +71,8 @@ def blend(**options):
             theta0 = R[0]
             inc = eq3(theta0, np.diff(R, axis=0), g.theta1, alpha)
             out = np.vstack([theta0, theta0 + np.cumsum(inc, axis=0)])
-            inner = sorted((k for k in state.keys if k.kind == "contact" and g.start < k.time < g.end),
+            # the contacts inside the segment, and at its ends (a replay cut at a contact)
+            inner = sorted((k for k in state.keys if k.kind == "contact" and g.start - 1e-9 <= k.time <= g.end + 1e-9),
                            key=lambda k: k.time)
             anchors = [g.start] + [k.time for k in inner] + [g.end]
             base = out.copy()
@@ -69,9 +81,8 @@ def blend(**options):
                 a, tc, b = anchors[n - 1], anchors[n], anchors[n + 1]
                 j = int(np.argmin(np.abs(t - tc)))
                 delta = k.pose - base[j]
-                w = np.where(t <= tc, (t - a) / max(tc - a, 1e-9), (b - t) / max(b - tc, 1e-9))
-                w = np.where((t < a) | (t > b), 0.0, 0.5 - 0.5 * np.cos(np.pi * np.clip(w, 0, 1)))
-                out = out + w[:, None] * delta[None]
+                out[:, :6] += window(t, a, tc, b)[:, None] * delta[None, :6]
+                out[:, 6:] += window(t, max(a, tc - release), tc, min(b, tc + release))[:, None] * delta[None, 6:]
             poses[idx] = out
             if opts["clear"]:
                 fa = [int(idx[0])] + [int(idx[np.argmin(np.abs(t - k.time))]) for k in inner] + [int(idx[-1])]

@@ -28,6 +28,13 @@ it and the withdrawal after it that the package stores with it) is placed around
 animation's own transition midpoint at the package's offsets, stretched by the ratio of the
 animation's transition duration to the observed one (``stretch`` = 1 keeps the offsets exactly),
 giving a segment (the replay, refined by the blend pass) with key frames at its start and end.
+The artist's contacts inside the placed replay cut it (:func:`cut_at_contacts`): the first one
+after the object transition's midpoint ends it (the hand's next business), and the last one before
+the midpoint that the replay is not itself doing (its tip farther than ``segment_seed_reach``
+from the target: the phone's last key press just before the hand goes for the display) starts it
+(the demonstrator's reach from elsewhere before it is dropped); that contact's key is then the
+segment's start or end key. A press the replay does before the midpoint (a camera's button,
+which makes the transition) stays inside it.
 
 The end key of a segment is the pose the blend pass steers to (equation (3)'s Theta_1): the start
 pose of the next segment when no contact key lies in between, else the replay's own end pose.
@@ -152,6 +159,34 @@ def smooth_replay(poses, passes: int) -> np.ndarray:
     return out
 
 
+def replay_does(state: SynthState, times, poses, contact, reach: float) -> bool:
+    """Whether a replay (``times (M,)``, ``poses (M, 26)`` in the current anatomy) is doing
+    ``contact``: its ``*_tip`` lies within ``reach`` of the target at the contact's time."""
+    sp = np.array([np.interp(contact.time, times, poses[:, d]) for d in range(poses.shape[1])])
+    tip = JOINT_INDEX[f"{contact.finger}_tip"]
+    return bool(np.linalg.norm(geo.joint_world(state.hand, sp[None], state.ref)[0, tip, :3, 3] - contact.target_obj) <= reach)
+
+
+def cut_at_contacts(placed, poses, midpoint: float, contact_times) -> tuple[np.ndarray, np.ndarray]:
+    """A placed replay (times (M,), poses (M, 26)) cut at the artist's contacts inside it: the
+    last contact before the object transition's ``midpoint`` is where the hand's earlier business
+    ends, so the replay starts there (the demonstrator's reach from elsewhere before it is
+    dropped; the hand comes from the contact), and the first contact after the midpoint ends it.
+    The cut ends are the replay interpolated at the contact times."""
+    placed = np.asarray(placed, dtype=np.float64)
+    before = [float(t) for t in contact_times if placed[0] + 1e-9 < t < midpoint]
+    after = [float(t) for t in contact_times if midpoint < t < placed[-1] - 1e-9]
+    if not before and not after:
+        return placed, poses
+    lo = max(before) if before else float(placed[0])
+    hi = min(after) if after else float(placed[-1])
+    keep = (placed > lo + 1e-9) & (placed < hi - 1e-9)
+    ends = np.array([lo, hi])
+    end_poses = np.stack([np.interp(ends, placed, poses[:, d]) for d in range(poses.shape[1])], axis=1)
+    t = np.concatenate([ends[:1], placed[keep], ends[1:]])
+    return t, np.concatenate([end_poses[:1], poses[keep], end_poses[1:]])
+
+
 def place_segments(state: SynthState, opts: dict) -> list[Segment]:
     pkg, track = state.package, state.track
     t0, t1 = float(track.times[0]), float(track.times[-1])
@@ -203,6 +238,13 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
             warnings.append(f"transition {tr.src} -> {tr.dst} at {tr.midpoint:.2f} s: its hand interval lies outside the animation")
             continue
         placed, poses = placed[inside], poses[inside]
+        # (before the midpoint only at the contacts the replay is not itself doing: a press that
+        # makes the transition, like a camera's button, stays inside it)
+        cut = [c.time for c in track.contacts if placed[0] < c.time < placed[-1]
+               and (c.time > tr.midpoint or not replay_does(state, placed, poses, c, opts["segment_seed_reach"]))]
+        placed, poses = cut_at_contacts(placed, poses, tr.midpoint, cut)
+        if len(placed) < 2:
+            continue
         segs.append(Segment(float(placed[0]), float(placed[-1]), placed, poses, poses[-1].copy(),
                             {"index": k, "from": tr.src, "to": tr.dst, "midpoint": tr.midpoint, "stretch": s,
                              "offsets": [float(lo_r), float(hi_r)]}))
@@ -273,13 +315,9 @@ def contact_seeds(state: SynthState, segs, contact, state_name, opts) -> list[np
     key before the hand goes for the display: its replay pose 82 mm from the key, the hand in the
     phone) starts from the observed poses alone."""
     seeds = [warm_start(state.package, state_name, contact, state.ref)]
-    tip = JOINT_INDEX[f"{contact.finger}_tip"]
     for g in segs:
-        if g.start <= contact.time <= g.end:
-            sp = _segment_pose(g, contact.time)
-            reach = np.linalg.norm(geo.joint_world(state.hand, sp[None], state.ref)[0, tip, :3, 3] - contact.target_obj)
-            if reach <= opts["segment_seed_reach"]:
-                seeds.insert(0, sp)
+        if g.start <= contact.time <= g.end and replay_does(state, g.times, g.poses, contact, opts["segment_seed_reach"]):
+            seeds.insert(0, _segment_pose(g, contact.time))
     return seeds
 
 
@@ -304,8 +342,11 @@ def keyposes(**options):
         track, pkg = state.track, state.package
         segs, warnings = place_segments(state, opts)
         keys = []
+        # (a segment cut at a contact (cut_at_contacts) starts or ends with that contact's key)
+        at_contact = {round(c.time, 9) for c in track.contacts}
         for g in segs:
-            keys.append(Key(g.start, "transition_start", g.poses[0].copy(), {"segment": g.transition}))
+            if round(g.start, 9) not in at_contact:
+                keys.append(Key(g.start, "transition_start", g.poses[0].copy(), {"segment": g.transition}))
         # contact key poses, in the demonstrator's anatomy
         sdf = state.options.get("_sdf")
         surface = geo.HandSurface(state.hand)
@@ -332,7 +373,8 @@ def keyposes(**options):
             if nxt and nxt[0].kind == "transition_start":
                 theta1 = nxt[0].pose.copy()
             out_segs.append(replace(g, theta1=theta1))
-            keys.append(Key(g.end, "transition_end", theta1, {"segment": g.transition}))
+            if round(g.end, 9) not in at_contact:
+                keys.append(Key(g.end, "transition_end", theta1, {"segment": g.transition}))
         if not segs and not any(abs(k.time - track.times[0]) < 1e-9 for k in keys):
             st = _nearest_state(track, 0)
             keys.append(Key(float(track.times[0]), "state", medoid_pose(pkg, st, state.ref), {"state": st}))

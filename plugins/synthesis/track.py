@@ -15,7 +15,8 @@ time) with the asset's own sampler interpolation (LINEAR / STEP / CUBICSPLINE, t
   is the time its value crosses halfway between the two states' ranges; a motion transition is
   instantaneous (start = end = midpoint = the switch);
 * ``contacts`` from ``extras.hoconv.contacts`` of the object node or a ``--contacts`` JSON file
-  (node targets or local points), with the target in world and object frames at the contact time;
+  (node targets or local points), with the target in world and object frames at the contact time (a
+  contact within ``SNAP``, 1 ms, of a frame is at that frame: the times stay apart at float32);
 * ``parts``: the object's meshes (every mesh node in its subtree) in their own frames and
   ``part_tf (T, P, 4, 4)`` their transforms relative to the object's frame.
 """
@@ -38,6 +39,7 @@ MOVING_SPEED = 0.002     # m/s: a rigid object faster than this is "moving"
 MOVING_ANGULAR = 0.02    # rad/s
 REST_HEIGHT = 0.01       # m: a still object higher than its lowest height is held in the air
 MIN_STATE_FRAMES = 3     # shorter motion runs are merged into their neighbours
+SNAP = 1e-3              # s: a contact this near a frame's time is at that frame
 
 
 @dataclass(frozen=True)
@@ -254,8 +256,10 @@ def object_track(asset, package, *, object_name: str | None = None, contacts=Non
         raise InputError(f"the animation has no duration ({t0}..{t1} s)", asset.path)
     n = int(np.floor((t1 - t0) * fps + 1e-6))
     grid = t0 + np.arange(n + 1) / fps
-    if grid[-1] < t1 - 1e-6:
+    if grid[-1] < t1 - SNAP:
         grid = np.r_[grid, t1]
+    elif grid[-1] < t1:
+        grid[-1] = t1
     tag = dict(asset.tagged_objects()).get(node, {})
     raw_contacts = load_contacts(contacts) if contacts is not None else list(tag.get("contacts") or [])
     ctimes = []
@@ -268,7 +272,13 @@ def object_track(asset, package, *, object_name: str | None = None, contacts=Non
             raise InputError(f"contact at {c['time']} s: finger {c.get('finger')!r} is not one of {', '.join(FINGERS)}",
                              asset.path)
         ctimes.append(float(c["time"]))
-    times = np.unique(np.round(np.r_[grid, ctimes], 9))
+    # a contact within SNAP of a frame (or of an earlier contact) is at that frame: the frame times
+    # stay apart (also at the output's float32 precision)
+    times = grid
+    for t in sorted(ctimes):
+        if np.min(np.abs(times - t)) > SNAP:
+            times = np.r_[times, t]
+    times = np.unique(np.round(times, 9))
     names = asset.node_names()
     root = asset.node_index(node)
     sub = asset.subtree(root)
@@ -332,7 +342,7 @@ def object_track(asset, package, *, object_name: str | None = None, contacts=Non
         else:
             raise InputError(f"contact at {c['time']} s needs 'target' or 'point' + 'node'", asset.path)
         po = inv[fi, :3, :3] @ p + inv[fi, :3, 3]
-        cs.append(Contact(float(c["time"]), c["finger"], fi, p, po, label))
+        cs.append(Contact(float(times[fi]), c["finger"], fi, p, po, label))
     cs.sort(key=lambda c: c.time)
     return ObjectTrack(node, object_id, animation, times, pose, values, snames, state, tuple(trans), tuple(cs),
                        parts, part_tf)

@@ -13,16 +13,18 @@ Setting the gradient to zero gives ``dT_t - dT~_t + alpha e = 0`` for every t wi
     dT_t = dT~_t - alpha r / (1 + n alpha)
 
 (each of the 26 components independently): the replay's shape is kept and the gap to the next
-transition spread evenly over the increments. A contact key frame inside a segment is honoured by
-adding its correction with a smooth (raised-cosine) window that is 1 at the contact and 0 at the
-segment's ends
-(or the neighbouring contacts), so several contacts inside one replay are all met exactly.
+transition spread evenly over the increments. A contact key frame inside a segment (or at its
+start or end, where the keyposes pass cut the replay at a contact) is honoured by adding its
+correction with a smooth (raised-cosine) window that is 1 at the contact: the wrist's part falls
+to 0 at the segment's ends (or the neighbouring contacts), the fingers' part within ``release``
+seconds of the contact (a press is quick: the fingers go back to the replayed motion while the
+wrist does so over the segment), so several contacts inside one replay are all met exactly.
 
 On the output rig the blended segment is then kept out of the object like the interpolated frames
 (:func:`interpolate.clear_intervals`, between the segment's ends and its contacts), unless that
 would make any DOF's largest per-frame step grow (a quick observed transition stays as observed).
 
-Options (defaults): ``alpha`` 10, ``clear`` True.
+Options (defaults): ``alpha`` 10, ``clear`` True, ``release`` 0.3 s.
 """
 from __future__ import annotations
 

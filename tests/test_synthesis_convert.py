@@ -115,7 +115,8 @@ def _bad_package(tmp_path, kind):
 
 
 @pytest.mark.parametrize("case", ["unknown_object", "no_package", "corrupt", "other_version", "node_missing",
-                                  "contact_outside", "unreachable", "nan_keys", "no_animation", "bad_alpha"])
+                                  "contact_outside", "unreachable", "nan_keys", "no_animation", "bad_alpha",
+                                  "finger_twice"])
 def test_bad_input_exit_2_no_output(tmp_path, monkeypatch, capsys, case):
     monkeypatch.delenv("HOCONV_PACKAGE_PATH", raising=False)
     src = tmp_path / "in.glb"
@@ -126,6 +127,9 @@ def test_bad_input_exit_2_no_output(tmp_path, monkeypatch, capsys, case):
         tiny_phone(src, contacts=[{"time": 5.0, "finger": "thumb", "target": "key_5"}])
     elif case == "unreachable":
         tiny_phone(src, contacts=[{"time": 1.6, "finger": "thumb", "node": "phone", "point": [0.0, 0.6, 0.0]}])
+    elif case == "finger_twice":   # one thumb on two keys at once (0.5 ms apart: the same frame)
+        tiny_phone(src, contacts=[{"time": 1.6, "finger": "thumb", "target": "key_5"},
+                                  {"time": 1.6005, "finger": "thumb", "target": "key_6"}])
     elif case == "nan_keys":
         tiny_phone(src, nan=True)
     elif case == "no_animation":
@@ -149,7 +153,22 @@ def test_bad_input_exit_2_no_output(tmp_path, monkeypatch, capsys, case):
     assert code == 2, err
     assert not out.exists()
     assert len(err.splitlines()) == 1 and "Traceback" not in err
+    if case == "finger_twice":
+        assert "thumb has two targets at once (key_5, key_6)" in err
     if case == "unreachable":
         assert "unreachable" in err
         assert main([str(src), str(out), "--allow-unreachable", "-q"] + args) == 0
         assert out.exists()
+
+
+def test_fingers_touching_at_the_same_time_share_one_key_pose(tmp_path):
+    """A pinch: thumb and index on two keys at the same time get one key pose with both tips on
+    their targets (solved separately, the second key overrode the first: 70 mm off)."""
+    import hoconv
+    src = tiny_phone(tmp_path / "pinch.glb", contacts=[{"time": 1.6, "finger": "index", "target": "key_6"},
+                                                       {"time": 1.6, "finger": "thumb", "target": "key_5"}])
+    out = tmp_path / "out.glb"
+    assert main([str(src), str(out), "--package", str(PACKAGE), "-q"]) == 0
+    m = hoconv.read(out).summary()["hoconv"]["metrics"]
+    assert [(c["finger"], c["target"]) for c in m["contacts"]] == [("thumb", "key_5"), ("index", "key_6")]
+    assert all(c["error_mm"] <= 1.0 for c in m["contacts"]), m["contacts"]

@@ -20,6 +20,8 @@ within float noise, for the same animation written to glTF, USD or FBX):
   moved it by 11 mm; the steps bring that to 0.2 mm. A press following another with the same
   finger also starts from that one's pose.
 
+Contacts of several fingers at the same frame (a pinch) are one key pose with every fingertip on
+its target (:func:`contact_groups`; the object track refuses one finger with two targets at once).
 An unreachable contact is an error, or with ``allow_unreachable`` a warning keeping the best pose.
 
 (b) **Transition key frames**: each object transition of the animation is matched with the
@@ -114,8 +116,11 @@ def warm_start(package, state_name, contact, ref, sigma: float = 0.005, k: int =
     the nearest pose when one is clearly nearest, and varying continuously with the target (no
     jump when two observed poses swap order, as float-level changes of the input can make them)."""
     ang, wr, jn = state_prior(package, state_name)
-    tip = JOINT_INDEX[f"{contact.finger}_tip"]
-    d = np.linalg.norm(jn[:, tip] - contact.target_obj, axis=1)
+    group = as_group(contact)
+    if len(group) == 1:
+        d = np.linalg.norm(jn[:, JOINT_INDEX[f"{group[0].finger}_tip"]] - group[0].target_obj, axis=1)
+    else:   # several fingertips: the root of their summed squared distances
+        d = np.sqrt(sum(np.sum((jn[:, JOINT_INDEX[f"{c.finger}_tip"]] - c.target_obj) ** 2, axis=1) for c in group))
     sel = np.argsort(d, kind="stable")[:k]
     w = np.exp(-(d[sel] ** 2 - d[sel[0]] ** 2) / sigma ** 2)
     w = w / w.sum()
@@ -156,6 +161,23 @@ def smooth_replay(poses, passes: int) -> np.ndarray:
             break
         p = np.concatenate([out[:1], out, out[-1:]])
         out = 0.25 * p[:-2] + 0.5 * p[1:-1] + 0.25 * p[2:]
+    return out
+
+
+def as_group(contact) -> tuple:
+    """A contact or a group of them (list / tuple) as a tuple."""
+    return tuple(contact) if isinstance(contact, (list, tuple)) else (contact,)
+
+
+def contact_groups(contacts) -> list[tuple]:
+    """The track's contacts (sorted by time) grouped by frame: the fingers that touch at the same
+    time (a pinch) get one key pose with every fingertip on its target."""
+    out = []
+    for c in contacts:
+        if out and out[-1][0].frame == c.frame:
+            out[-1] = out[-1] + (c,)
+        else:
+            out.append((c,))
     return out
 
 
@@ -265,7 +287,8 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
 
 
 def solve_contact(state: SynthState, hand, contact, seeds, opts, surface, sdf, prior_pose=None):
-    """Best pose (26,) for ``contact`` from several seed poses; (pose, info).
+    """Best pose (26,) for ``contact`` (one, or a group at one frame: every fingertip on its
+    target) from several seed poses; (pose, info).
 
     On a rig with a skin each seed is solved in two stages: (1) a smooth problem without the
     object (tip on the target, the finger pad turned flat against the surface normal there, close
@@ -273,30 +296,32 @@ def solve_contact(state: SynthState, hand, contact, seeds, opts, surface, sdf, p
     (2) the same with the skin kept out of the object. A skeleton-only hand (the demonstrator)
     has no pad normal and goes straight to stage (2); if that misses the target, a stage with the
     tip given priority follows."""
-    tip = JOINT_INDEX[f"{contact.finger}_tip"]
-    part_tf = state.track.part_tf[contact.frame] if sdf is not None else None
+    group = as_group(contact)
+    tips = {JOINT_INDEX[f"{c.finger}_tip"]: c.target_obj for c in group}
+    excl = tuple(tips)
+    part_tf = state.track.part_tf[group[0].frame] if sdf is not None else None
     normals = None
     if sdf is not None and len(hand.vertices) and np.any(hand.tip_normals):
-        normals = {tip: geo.surface_normal(sdf, contact.target_obj, part_tf)}
+        normals = {JOINT_INDEX[f"{c.finger}_tip"]: geo.surface_normal(sdf, c.target_obj, part_tf) for c in group}
     best = None
     for seed in seeds[:2]:
         prior = seed if prior_pose is None else prior_pose
         x = seed
         if normals is not None:
-            x, _ = geo.solve_pose(hand, seed, state.ref, tips={tip: contact.target_obj}, prior=prior,
+            x, _ = geo.solve_pose(hand, seed, state.ref, tips=tips, prior=prior,
                                   normals=normals, iters=opts.get("iterations", 15))
         # with the object: the skin kept out in short well-conditioned steps, each pulled towards
         # the last (continuous in the input, like the clearing solve); without: one solve
         stepped = sdf is not None and CONTACT_STEPS > 0
         for _step in range(CONTACT_STEPS if stepped else 1):
-            x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=x if stepped else prior,
+            x, info = geo.solve_pose(hand, x, state.ref, tips=tips, prior=x if stepped else prior,
                                      sdf=sdf, part_tf=part_tf, surface=surface, clearance=opts["clearance"],
-                                     exclude_from_pen=(tip,), normals=normals, iters=opts.get("iterations", 15),
+                                     exclude_from_pen=excl, normals=normals, iters=opts.get("iterations", 15),
                                      prior_weight=CONTACT_PRIOR_WEIGHT if stepped else None)
         if info["tip_error"] > opts["tip_tolerance"] * 0.5:
-            x, info = geo.solve_pose(hand, x, state.ref, tips={tip: contact.target_obj}, prior=prior, sdf=sdf,
+            x, info = geo.solve_pose(hand, x, state.ref, tips=tips, prior=prior, sdf=sdf,
                                      part_tf=part_tf, surface=surface, clearance=opts["clearance"],
-                                     exclude_from_pen=(tip,), normals=normals, iters=10, tip_weight=3000.0)
+                                     exclude_from_pen=excl, normals=normals, iters=10, tip_weight=3000.0)
         info["wrist_move"] = float(np.linalg.norm(x[:3] - seed[:3]))
         score = max(info["tip_error"] - opts["tip_tolerance"] * 0.5, 0.0) * 1e3 + info["penetration"] * 1e2 \
             + info["cost"] * 1e-6
@@ -314,10 +339,13 @@ def contact_seeds(state: SynthState, segs, contact, state_name, opts) -> list[np
     (:func:`warm_start`). A press just before a replayed reach for another part (the phone's last
     key before the hand goes for the display: its replay pose 82 mm from the key, the hand in the
     phone) starts from the observed poses alone."""
+    group = as_group(contact)
+    t = group[0].time
     seeds = [warm_start(state.package, state_name, contact, state.ref)]
     for g in segs:
-        if g.start <= contact.time <= g.end and replay_does(state, g.times, g.poses, contact, opts["segment_seed_reach"]):
-            seeds.insert(0, _segment_pose(g, contact.time))
+        if g.start <= t <= g.end and all(replay_does(state, g.times, g.poses, c, opts["segment_seed_reach"])
+                                         for c in group):
+            seeds.insert(0, _segment_pose(g, t))
     return seeds
 
 
@@ -350,19 +378,23 @@ def keyposes(**options):
         # contact key poses, in the demonstrator's anatomy
         sdf = state.options.get("_sdf")
         surface = geo.HandSurface(state.hand)
-        for c in track.contacts:
+        for group in contact_groups(track.contacts):
+            c = group[0]
             st = _nearest_state(track, c.frame)
-            seeds = contact_seeds(state, segs, c, st, opts)
+            seeds = contact_seeds(state, segs, group, st, opts)
             # in the demonstrator's anatomy the smooth part only (tip on the target, close to the
             # observed poses): the skin is kept out of the object on the output rig (retarget pass)
-            x, info = solve_contact(state, state.hand, c, seeds[:1], opts, surface, None)
+            x, info = solve_contact(state, state.hand, group, seeds[:1], opts, surface, None)
             # the wrist's excursion is checked here (anatomy-independent); the tip error after
             # retargeting, on the output hand
-            check_reach(c, {"tip_error": 0.0, "wrist_move": info["wrist_move"]}, opts, warnings,
-                        state.options.get("_path"))
-            keys.append(Key(c.time, "contact", x, {"finger": c.finger, "target": c.target_obj.tolist(),
-                                                    "label": c.label, "frame": c.frame, "state": st,
-                                                    "demonstrator_tip_error": info["tip_error"]}))
+            for cc in group:
+                check_reach(cc, {"tip_error": 0.0, "wrist_move": info["wrist_move"]}, opts, warnings,
+                            state.options.get("_path"))
+            kinfo = {"finger": c.finger, "target": c.target_obj.tolist(), "label": c.label, "frame": c.frame,
+                     "state": st, "demonstrator_tip_error": info["tip_error"]}
+            if len(group) > 1:   # several fingers at once (a pinch): one key pose for all of them
+                kinfo["fingers"] = [cc.finger for cc in group]
+            keys.append(Key(c.time, "contact", x, kinfo))
         # segment ends: Theta_1 = start of the next segment unless a contact key comes first
         keys.sort(key=lambda k: (k.time, k.kind))
         out_segs = []

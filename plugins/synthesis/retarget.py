@@ -227,19 +227,24 @@ def _refine(state: SynthState, opts) -> SynthState:
         if opts["depenetrate"] and sdf is not None:
             x, _push = geo.palm_push(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"])
         if k.kind == "contact":
-            c = next(c for c in track.contacts if abs(c.time - k.time) < 1e-9 and c.finger == k.info["finger"])
+            group = tuple(c for c in track.contacts if abs(c.time - k.time) < 1e-9)
+            fingers = tuple(c.finger for c in group)
             seeds = [x]
-            if prev is not None and prev[0].info.get("finger") == c.finger and prev[0].info.get("state") == k.info.get("state"):
+            if prev is not None and prev[2] == fingers and prev[0].info.get("state") == k.info.get("state"):
                 # the previous contact's solution with the same finger: successive presses stay alike
                 seeds.insert(0, prev[1])
             # started from either, always pulled towards this key's own (retargeted) pose
             # (a skeleton without a skin has no surface to keep out of the object: tip and prior only)
-            x, info = solve_contact(state, rig, c, seeds, opts, surface, sdf if len(rig.vertices) else None,
+            x, info = solve_contact(state, rig, group, seeds, opts, surface, sdf if len(rig.vertices) else None,
                                     prior_pose=x)
-            prev = (k, x)
-            x = geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], keep=(c.finger,))
+            prev = (k, x, fingers)
+            x = geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], keep=fingers)
             info["wrist_move"] = 0.0  # checked by the keyposes pass
-            check_reach(c, info, opts, warnings, state.options.get("_path"))
+            jw = geo.joint_world(rig, x[None], state.ref)[0]
+            for c in group:   # each finger's own miss (info's tip_error is the group's largest)
+                check_reach(c, {**info, "tip_error": float(np.linalg.norm(
+                    jw[JOINT_INDEX[f"{c.finger}_tip"], :3, 3] - c.target_obj)) if len(group) > 1 else info["tip_error"]},
+                    opts, warnings, state.options.get("_path"))
             keys[i] = replace(k, pose=x, info={**k.info, "tip_error": info["tip_error"],
                                                 "penetration": info["penetration"]})
         elif opts["depenetrate"] and sdf is not None and n_dep < opts["max_depenetrate"]:

@@ -343,6 +343,10 @@ def object_track(asset, package, *, object_name: str | None = None, contacts=Non
             raise InputError(f"contact at {c['time']} s needs 'target' or 'point' + 'node'", asset.path)
         po = inv[fi, :3, :3] @ p + inv[fi, :3, 3]
         cs.append(Contact(float(times[fi]), c["finger"], fi, p, po, label))
-    cs.sort(key=lambda c: c.time)
+    cs.sort(key=lambda c: (c.time, FINGERS.index(c.finger)))
+    for a, b in zip(cs, cs[1:]):
+        if a.frame == b.frame and a.finger == b.finger:
+            raise InputError(f"contacts at {a.time:g} s: the {a.finger} has two targets at once ({a.label}, {b.label})",
+                             asset.path)
     return ObjectTrack(node, object_id, animation, times, pose, values, snames, state, tuple(trans), tuple(cs),
                        parts, part_tf)

@@ -103,18 +103,23 @@ def test_a_contact_inside_a_replay_is_met_fingers_released_quickly_wrist_over_th
     assert np.all(st.poses[3:, 6] == 0.0) and st.poses[2, 6] > 0.0
     np.testing.assert_allclose(window(np.array([0.0, 0.5, 1.0, 1.5, 2.0, 2.5]), 0.0, 1.0, 2.0),
                                [0.0, 0.5, 1.0, 0.5, 0.0, 0.0], atol=1e-15)
+    from hoconv.errors import UsageError
+    for bad in (-0.5, float("nan")):
+        with pytest.raises(UsageError, match="release"):
+            blend(release=bad)
 
 
-def test_a_replay_is_cut_at_the_contacts_before_and_after_its_midpoint():
+def test_a_replay_is_cut_at_the_contacts_before_and_after_the_object_transition():
     from hoconv_plugins.synthesis.keyposes import cut_at_contacts
     placed = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
     poses = np.repeat((10.0 * placed)[:, None], 26, axis=1)
-    t, p = cut_at_contacts(placed, poses, 2.2, [0.25, 0.5, 3.5, 3.75, 9.0])
+    # the object moves over 1.8 .. 2.6 s
+    t, p = cut_at_contacts(placed, poses, 1.8, 2.6, [0.25, 0.5, 3.5, 3.75, 9.0])
     np.testing.assert_allclose(t, [0.5, 1.0, 2.0, 3.0, 3.5])
     np.testing.assert_allclose(p[:, 0], [5.0, 10.0, 20.0, 30.0, 35.0])
-    # contacts outside it, or on its ends: the replay as placed
-    for cts in ([], [-1.0, 5.0], [0.0, 4.0]):
-        t, p = cut_at_contacts(placed, poses, 2.2, cts)
+    # contacts outside it, on its ends, or while the object moves: the replay as placed
+    for cts in ([], [-1.0, 5.0], [0.0, 4.0], [1.9, 2.5]):
+        t, p = cut_at_contacts(placed, poses, 1.8, 2.6, cts)
         np.testing.assert_array_equal(t, placed)
         np.testing.assert_array_equal(p, poses)
 
@@ -167,7 +172,7 @@ def test_track_of_the_tiny_phone(tmp_path):
 
 
 def test_a_contact_a_hair_off_a_frame_is_at_that_frame(tmp_path):
-    """Contact times written with 6 decimals (2.366667 s, 3e-7 s off the frame at 71/30 s) become
+    """Contact times written with 6 decimals (1.366667 s, 3e-7 s off the frame at 41/30 s) become
     that frame: two frame times that close would be one at the output's float32 precision."""
     from hoconv import package, read
     from hoconv_plugins.synthesis.track import object_track

@@ -356,3 +356,17 @@ def test_bundled_examples_meet_the_quality_targets(tmp_path, example):
     assert m["contact_error_mm"] <= 1.0
     assert m["penetration_max_mm"] <= 2.0 and m["penetration_mean_mm"] <= 0.5, m
     assert m["slip_mm"] <= 2.0
+
+
+def test_a_replay_shorter_than_two_frames_is_not_a_segment():
+    """An observed transition that covers fewer than two frames of the animation (here 20 ms at
+    30 frames/s) would leave the blend pass nothing to blend: it is dropped."""
+    from hoconv_plugins.synthesis.keyposes import DEFAULTS, place_segments
+    rel = np.linspace(-0.01, 0.01, 3)
+    wrist = np.repeat(np.eye(4)[None], 3, 0)
+    opts = dict(DEFAULTS, min_stretch=1.0, max_stretch=1.0)
+    segs, _ = place_segments(_replay_scene(wrist, np.zeros((3, 20)), rel), opts)
+    assert segs == []
+    rel = np.linspace(-0.05, 0.05, 3)   # 100 ms: three frames
+    segs, _ = place_segments(_replay_scene(wrist, np.zeros((3, 20)), rel), opts)
+    assert len(segs) == 1

@@ -58,6 +58,9 @@ def blend(**options):
     opts = {**DEFAULTS, **{k: v for k, v in options.items() if k in DEFAULTS and v is not None}}
     alpha = float(opts["alpha"])
     release = float(opts["release"])
+    if not np.isfinite(release) or release < 0:
+        from hoconv.errors import UsageError
+        raise UsageError(f"release must be a number of seconds >= 0, not {release}")
     if not np.isfinite(alpha) or alpha < 0:
         from hoconv.errors import UsageError
         raise UsageError(f"--alpha must be a number >= 0, not {alpha}")

@@ -18,7 +18,7 @@ within float noise, for the same animation written to glTF, USD or FBX):
   (30 times the default) towards the previous step's pose: one solve with the default weights
   ended anywhere along a flat valley, and float noise of the input (the phone from glTF or USD)
   moved it by 11 mm; the steps bring that to 0.2 mm. A press following another with the same
-  finger also starts from that one's pose.
+  finger (fingers, for a pinch) in the same state also starts from that one's pose.
 
 Contacts of several fingers at the same frame (a pinch) are one key pose with every fingertip on
 its target (:func:`contact_groups`; the object track refuses one finger with two targets at once).
@@ -30,13 +30,15 @@ it and the withdrawal after it that the package stores with it) is placed around
 animation's own transition midpoint at the package's offsets, stretched by the ratio of the
 animation's transition duration to the observed one (``stretch`` = 1 keeps the offsets exactly),
 giving a segment (the replay, refined by the blend pass) with key frames at its start and end.
-The artist's contacts inside the placed replay cut it (:func:`cut_at_contacts`): the first one
-after the object transition's midpoint ends it (the hand's next business), and the last one before
-the midpoint that the replay is not itself doing (its tip farther than ``segment_seed_reach``
-from the target: the phone's last key press just before the hand goes for the display) starts it
-(the demonstrator's reach from elsewhere before it is dropped); that contact's key is then the
-segment's start or end key. A press the replay does before the midpoint (a camera's button,
-which makes the transition) stays inside it.
+The artist's contacts inside the placed replay but outside the object's own transition (while
+the object moves the hand is busy with it) cut it (:func:`cut_at_contacts`): the first one after
+the transition ends it (the hand's next business), and the last one before the transition that
+the replay is not itself doing (its tip farther than ``segment_seed_reach`` from the target: the
+phone's last key press just before the hand goes for the display) starts it (the
+demonstrator's reach from elsewhere before it is dropped); that contact's key is then the
+segment's start or end key. A press the replay does before the transition (a camera's button,
+which starts it) stays inside it. A segment that covers fewer than two frames of the animation
+is dropped (its keys remain).
 
 The end key of a segment is the pose the blend pass steers to (equation (3)'s Theta_1): the start
 pose of the next segment when no contact key lies in between, else the replay's own end pose.
@@ -172,8 +174,9 @@ def as_group(contact) -> tuple:
 def contact_groups(contacts) -> list[tuple]:
     """The track's contacts (sorted by time) grouped by frame: the fingers that touch at the same
     time (a pinch) get one key pose with every fingertip on its target."""
+    from hoconv.hand import FINGERS
     out = []
-    for c in contacts:
+    for c in sorted(contacts, key=lambda c: (c.frame, FINGERS.index(c.finger))):
         if out and out[-1][0].frame == c.frame:
             out[-1] = out[-1] + (c,)
         else:
@@ -189,15 +192,16 @@ def replay_does(state: SynthState, times, poses, contact, reach: float) -> bool:
     return bool(np.linalg.norm(geo.joint_world(state.hand, sp[None], state.ref)[0, tip, :3, 3] - contact.target_obj) <= reach)
 
 
-def cut_at_contacts(placed, poses, midpoint: float, contact_times) -> tuple[np.ndarray, np.ndarray]:
-    """A placed replay (times (M,), poses (M, 26)) cut at the artist's contacts inside it: the
-    last contact before the object transition's ``midpoint`` is where the hand's earlier business
-    ends, so the replay starts there (the demonstrator's reach from elsewhere before it is
-    dropped; the hand comes from the contact), and the first contact after the midpoint ends it.
-    The cut ends are the replay interpolated at the contact times."""
+def cut_at_contacts(placed, poses, start: float, end: float, contact_times) -> tuple[np.ndarray, np.ndarray]:
+    """A placed replay (times (M,), poses (M, 26)) cut at the artist's contacts inside it but
+    outside the object's transition ``[start, end]`` (while the object moves the hand is busy
+    with it): the last contact before ``start`` is where the hand's earlier business ends, so the
+    replay starts there (the demonstrator's reach from elsewhere before it is dropped; the hand
+    comes from the contact), and the first contact after ``end`` ends it. The cut ends are the
+    replay interpolated at the contact times."""
     placed = np.asarray(placed, dtype=np.float64)
-    before = [float(t) for t in contact_times if placed[0] + 1e-9 < t < midpoint]
-    after = [float(t) for t in contact_times if midpoint < t < placed[-1] - 1e-9]
+    before = [float(t) for t in contact_times if placed[0] + 1e-9 < t < start - 1e-9]
+    after = [float(t) for t in contact_times if end + 1e-9 < t < placed[-1] - 1e-9]
     if not before and not after:
         return placed, poses
     lo = max(before) if before else float(placed[0])
@@ -260,13 +264,11 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
             warnings.append(f"transition {tr.src} -> {tr.dst} at {tr.midpoint:.2f} s: its hand interval lies outside the animation")
             continue
         placed, poses = placed[inside], poses[inside]
-        # (before the midpoint only at the contacts the replay is not itself doing: a press that
-        # makes the transition, like a camera's button, stays inside it)
+        # (before the object's transition only at the contacts the replay is not itself doing: a
+        # press that makes the transition, like a camera's button, stays inside it)
         cut = [c.time for c in track.contacts if placed[0] < c.time < placed[-1]
-               and (c.time > tr.midpoint or not replay_does(state, placed, poses, c, opts["segment_seed_reach"]))]
-        placed, poses = cut_at_contacts(placed, poses, tr.midpoint, cut)
-        if len(placed) < 2:
-            continue
+               and (c.time > tr.end or not replay_does(state, placed, poses, c, opts["segment_seed_reach"]))]
+        placed, poses = cut_at_contacts(placed, poses, tr.start, tr.end, cut)
         segs.append(Segment(float(placed[0]), float(placed[-1]), placed, poses, poses[-1].copy(),
                             {"index": k, "from": tr.src, "to": tr.dst, "midpoint": tr.midpoint, "stretch": s,
                              "offsets": [float(lo_r), float(hi_r)]}))
@@ -283,6 +285,8 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
             else:
                 out.pop()
         out.append(g)
+    times = np.asarray(track.times)
+    out = [g for g in out if np.count_nonzero((times >= g.start - 1e-9) & (times <= g.end + 1e-9)) >= 2]
     return out, warnings
 
 
@@ -387,9 +391,8 @@ def keyposes(**options):
             x, info = solve_contact(state, state.hand, group, seeds[:1], opts, surface, None)
             # the wrist's excursion is checked here (anatomy-independent); the tip error after
             # retargeting, on the output hand
-            for cc in group:
-                check_reach(cc, {"tip_error": 0.0, "wrist_move": info["wrist_move"]}, opts, warnings,
-                            state.options.get("_path"))
+            check_reach(c, {"tip_error": 0.0, "wrist_move": info["wrist_move"]}, opts, warnings,
+                        state.options.get("_path"))
             kinfo = {"finger": c.finger, "target": c.target_obj.tolist(), "label": c.label, "frame": c.frame,
                      "state": st, "demonstrator_tip_error": info["tip_error"]}
             if len(group) > 1:   # several fingers at once (a pinch): one key pose for all of them

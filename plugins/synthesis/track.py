@@ -16,7 +16,8 @@ time) with the asset's own sampler interpolation (LINEAR / STEP / CUBICSPLINE, t
   instantaneous (start = end = midpoint = the switch);
 * ``contacts`` from ``extras.hoconv.contacts`` of the object node or a ``--contacts`` JSON file
   (node targets or local points), with the target in world and object frames at the contact time (a
-  contact within ``SNAP``, 1 ms, of a frame is at that frame: the times stay apart at float32);
+  contact within ``SNAP``, 1 ms, of a frame or of an earlier contact is at that time, and the last
+  frame within 1 ms before the animation's end moves to the end: the times stay apart at float32);
 * ``parts``: the object's meshes (every mesh node in its subtree) in their own frames and
   ``part_tf (T, P, 4, 4)`` their transforms relative to the object's frame.
 """
@@ -256,7 +257,8 @@ def object_track(asset, package, *, object_name: str | None = None, contacts=Non
         raise InputError(f"the animation has no duration ({t0}..{t1} s)", asset.path)
     n = int(np.floor((t1 - t0) * fps + 1e-6))
     grid = t0 + np.arange(n + 1) / fps
-    if grid[-1] < t1 - SNAP:
+    # the last frame at the animation's end: a frame within SNAP before it moves there
+    if grid[-1] < t1 - SNAP or (len(grid) == 1 and grid[-1] < t1):
         grid = np.r_[grid, t1]
     elif grid[-1] < t1:
         grid[-1] = t1
@@ -338,7 +340,7 @@ def object_track(asset, package, *, object_name: str | None = None, contacts=Non
             if pt.shape != (3,) or not np.all(np.isfinite(pt)):
                 raise InputError(f"contact at {c['time']} s: point must be 3 numbers", asset.path)
             p = m[:3, :3] @ pt + m[:3, 3]
-            label = f"{c['node']}:{list(pt)}"
+            label = f"{c['node']}:{[float(x) for x in pt]}"
         else:
             raise InputError(f"contact at {c['time']} s needs 'target' or 'point' + 'node'", asset.path)
         po = inv[fi, :3, :3] @ p + inv[fi, :3, 3]

@@ -6,8 +6,9 @@ import time
 
 
 class Progress:
-    def __init__(self, total: int, desc: str = "", *, enabled: bool | None = None, stream=None):
+    def __init__(self, total: int, desc: str = "", *, enabled: bool | None = None, stream=None, rate: bool = True):
         self.total = max(int(total), 1)
+        self.rate = rate
         self.desc = desc
         self.stream = stream or sys.stderr
         self.enabled = (self.stream.isatty() and not QUIET[0]) if enabled is None else enabled
@@ -15,15 +16,16 @@ class Progress:
         self._last = 0.0
         self._start = time.monotonic()
 
-    def update(self, k: int = 1):
+    def update(self, k: int = 1, force: bool = False):
+        """Advance by ``k``; redrawn at most every 0.1 s (always with ``force`` and at the end)."""
         self.n += k
         now = time.monotonic()
-        if self.enabled and (now - self._last > 0.1 or self.n >= self.total):
+        if self.enabled and (force or now - self._last > 0.1 or self.n >= self.total):
             self._last = now
             frac = min(self.n / self.total, 1.0)
             bar = "#" * int(frac * 30)
-            rate = self.n / max(now - self._start, 1e-9)
-            self.stream.write(f"\r{self.desc} [{bar:<30}] {self.n}/{self.total} {rate:6.1f}/s")
+            rate = f" {self.n / max(now - self._start, 1e-9):6.1f}/s" if self.rate else ""
+            self.stream.write(f"\r{self.desc} [{bar:<30}] {self.n}/{self.total}{rate}")
             self.stream.flush()
 
     def close(self):

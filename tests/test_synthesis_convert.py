@@ -172,3 +172,17 @@ def test_fingers_touching_at_the_same_time_share_one_key_pose(tmp_path):
     m = hoconv.read(out).summary()["hoconv"]["metrics"]
     assert [(c["finger"], c["target"]) for c in m["contacts"]] == [("thumb", "key_5"), ("index", "key_6")]
     assert all(c["error_mm"] <= 1.0 for c in m["contacts"]), m["contacts"]
+
+
+def test_conversion_progress_names_each_step_and_is_quiet_in_a_pipe(tmp_path, capsys):
+    """On a terminal (here forced) a line names the running step; in a pipe nothing is drawn."""
+    from hoconv import api
+    src = tiny_phone(tmp_path / "p.glb")
+    api.convert(src, tmp_path / "a.glb", package=str(PACKAGE), progress=True)
+    err = capsys.readouterr().err
+    steps = [s.split("[")[0].strip() for s in err.split("\r") if s.strip()]
+    assert steps == [f"convert: {n}" for n in ("track", "keyposes", "retarget", "interpolate", "blend", "metrics",
+                                              "write")], steps
+    assert "7/7" in err and err.endswith("\n")
+    assert main([str(src), str(tmp_path / "b.glb"), "--package", str(PACKAGE)]) == 0   # stderr is not a tty
+    assert capsys.readouterr().err == ""

@@ -7,18 +7,17 @@ from pathlib import Path
 from hoconv import __version__
 from hoconv.errors import PackageError, UsageError
 
+
 def convert(src, dst, *, rig="adult_right", hand=None, package=None, packages=(), contacts=None, passes=None,
             alpha=None, object=None, report=None, allow_unreachable=False, fps=30.0, in_place=False,
-            timings=None, **pass_options) -> dict:
-    """Convert ``src`` to ``dst``; returns the report (also written to ``report`` if given)."""
-    import json
-
+            timings=None, progress=None, **pass_options) -> dict:
+    """Convert ``src`` to ``dst``; returns the report (also written to ``report`` if given).
+    ``progress``: a line naming the running step on stderr (default: on a terminal, not with -q)."""
     from hoconv import api, package as pkgmod
-    from hoconv.asset import atomic_output
+    from hoconv.progress import Progress
     from hoconv.rig import load_rig
 
-    from . import metrics
-    from .pipeline import check_finite, synthesize
+    from .pipeline import pass_order, registered_passes
     from .track import find_object_node
 
     t_all = time.perf_counter()
@@ -44,9 +43,33 @@ def convert(src, dst, *, rig="adult_right", hand=None, package=None, packages=()
     opts["allow_unreachable"] = bool(allow_unreachable)
     if hand:
         opts["hand"] = hand
+    bar = Progress(len(pass_order(passes, registered_passes())) + 3, "convert", enabled=progress, rate=False)
+
+    def stage(name):   # track, every pass, metrics, write
+        bar.desc = f"convert: {name:<11}"
+        bar.update(1, force=True)
+    try:
+        return _convert(src, dst, asset, node, path, pkg, the_rig, opts, passes, contacts, fps, in_place, report,
+                        timings, t_all, stage)
+    finally:
+        bar.close()
+
+
+def _convert(src, dst, asset, node, path, pkg, the_rig, opts, passes, contacts, fps, in_place, report, timings,
+             t_all, stage) -> dict:
+    import json
+
+    from hoconv import api
+    from hoconv.asset import atomic_output
+
+    from . import metrics
+    from .pipeline import check_finite, synthesize
+
+    object_id = pkg.object_id
     motion, state = synthesize(asset, pkg, the_rig, passes=passes, contacts=contacts, object_name=node, fps=fps,
-                               timings=timings, **opts)
+                               timings=timings, stage=stage, **opts)
     check_finite(motion)
+    stage("metrics")
     t = time.perf_counter()
     figures = metrics.compute(state, motion)
     timings["metrics"] = time.perf_counter() - t
@@ -60,6 +83,7 @@ def convert(src, dst, *, rig="adult_right", hand=None, package=None, packages=()
         "metrics": figures,
         "warnings": list(state.warnings),
     }
+    stage("write")
     t = time.perf_counter()
     conv_warnings = []
     target = api.as_kind(asset, api.output_kind(dst), conv_warnings)  # e.g. in.usda -> out.glb

@@ -69,9 +69,12 @@ def _reference_rotation(package) -> np.ndarray:
 
 
 def synthesize(asset, package, rig, *, passes=None, contacts=None, object_name=None, fps: float = 30.0,
-               timings: dict | None = None, **options) -> tuple[HandMotion, SynthState]:
-    """Run the passes; returns the world-space HandMotion for ``rig`` and the final state."""
+               timings: dict | None = None, stage=None, **options) -> tuple[HandMotion, SynthState]:
+    """Run the passes; returns the world-space HandMotion for ``rig`` and the final state.
+    ``stage(name)``, if given, is called as each step starts (``track``, then every pass)."""
     timings = {} if timings is None else timings
+    stage = stage or (lambda name: None)
+    stage("track")
     t = time.perf_counter()
     track = object_track(asset, package, object_name=object_name, contacts=contacts, fps=fps)
     sdf = geo.ObjectSDF(track.parts) if track.parts else None
@@ -82,6 +85,7 @@ def synthesize(asset, package, rig, *, passes=None, contacts=None, object_name=N
     state = SynthState(track=track, package=package, rig=rig, demonstrator=demo, hand=demo,
                        ref=_reference_rotation(package), options={**options, "_sdf": sdf, "_path": asset.path})
     for name in order:
+        stage(name)
         t = time.perf_counter()
         fn = registry[name](**options)
         state = fn(state)

@@ -370,3 +370,29 @@ def test_a_replay_shorter_than_two_frames_is_not_a_segment():
     rel = np.linspace(-0.05, 0.05, 3)   # 100 ms: three frames
     segs, _ = place_segments(_replay_scene(wrist, np.zeros((3, 20)), rel), opts)
     assert len(segs) == 1
+
+
+def test_a_retargeted_replay_is_low_passed_once_more(tmp_path, rig):
+    """The retarget pass smooths a replay's finger angles on the rig (``smooth_retargeted``
+    passes of [1, 2, 1] / 4) after the tip-keeping fit; the wrist is left as fitted."""
+    from hoconv import package, read
+    from hoconv_plugins.synthesis.keyposes import smooth_replay
+    from hoconv_plugins.synthesis.pipeline import _reference_rotation
+    from hoconv_plugins.synthesis.retarget import retarget
+    from hoconv_plugins.synthesis.state import Segment, SynthState
+    from hoconv_plugins.synthesis.track import object_track
+    from synthesis_fixtures import PACKAGE, tiny_phone
+    pkg = package.load(PACKAGE)
+    track = object_track(read(tiny_phone(tmp_path / "p.glb")), pkg)
+    demo, ref = geo.demonstrator_rig(pkg), _reference_rotation(pkg)
+    a = pkg.arrays
+    poses = geo.make_pose(a["transition/0/wrist"], a["transition/0/angles"], ref)
+    poses[len(poses) // 2:, 6 + 10] += 0.3   # a jump in the middle finger
+    t = np.linspace(0.2, 1.2, len(poses))
+    st = SynthState(track=track, package=pkg, rig=rig, demonstrator=demo, hand=demo, ref=ref, options={"_sdf": None},
+                    segments=(Segment(0.2, 1.2, t, poses, poses[-1].copy()),))
+    raw = retarget(smooth_retargeted=0)(st).segments[0].poses
+    out = retarget()(st).segments[0].poses
+    np.testing.assert_array_equal(out[:, :6], raw[:, :6])
+    np.testing.assert_allclose(out[:, 6:], smooth_replay(raw[:, 6:], 1), atol=1e-15)
+    assert np.abs(np.diff(out[:, 6:], axis=0)).max() < np.abs(np.diff(raw[:, 6:], axis=0)).max()

@@ -21,8 +21,13 @@ For every hand pose the synthesis holds (key frames, observed transition replays
 mirrored in the object's frame across the vertical plane (x = 0 or z = 0 of the object) that maps
 the object's contact region best onto itself, then contacts are re-solved on the left hand.
 
-Options (defaults): ``hand`` None (the rig's side), ``gn_iterations`` 12, ``depenetrate`` True,
-``tip_tolerance`` 0.001, ``clearance`` 0.0002, ``allow_unreachable`` False.
+A replay's retargeted finger angles are low-passed by ``smooth_retargeted`` passes of the
+[1, 2, 1] / 4 filter: keeping the tips exactly amplifies its frame-to-frame changes where a finger
+is near straight (the cup's thumb: 7.9 degrees a frame observed, 13.8 retargeted, 10.7 smoothed).
+
+Options (defaults): ``hand`` None (the rig's side), ``gn_iterations`` 20, ``depenetrate`` True,
+``tip_tolerance`` 0.001, ``clearance`` 0.0002, ``allow_unreachable`` False, ``max_depenetrate``
+24 (key poses pushed out of the object), ``smooth_retargeted`` 1.
 """
 from __future__ import annotations
 
@@ -35,7 +40,7 @@ from .keyposes import check_reach, solve_contact
 from .state import SynthState, replace
 
 DEFAULTS = {"hand": None, "gn_iterations": 20, "depenetrate": True, "tip_tolerance": 0.001,
-            "clearance": 0.0002, "allow_unreachable": False, "max_depenetrate": 24}
+            "clearance": 0.0002, "allow_unreachable": False, "max_depenetrate": 24, "smooth_retargeted": 1}
 ROOT = {f: finger_chain(f)[0 if f == "thumb" else 1] for f in FINGERS}
 MIRROR_X = np.diag([-1.0, 1.0, 1.0])
 
@@ -199,8 +204,15 @@ def retarget(**options):
             keys.append(replace(k, pose=res[n]))
             n += 1
         segs = []
+        from .keyposes import smooth_replay
         for g in state.segments:
-            segs.append(replace(g, poses=res[n:n + len(g.poses)]))
+            # (the tip-keeping fit amplifies a replay's frame-to-frame changes where a finger is
+            # near straight: the cup's thumb 7.9 -> 13.8 degrees a frame; low-passed once more)
+            p = res[n:n + len(g.poses)]
+            k = int(opts["smooth_retargeted"])
+            if k > 0:
+                p = np.concatenate([p[:, :6], smooth_replay(p[:, 6:], k)], axis=1)
+            segs.append(replace(g, poses=p))
             n += len(g.poses)
         segs = [replace(g, theta1=res[n + i]) for i, g in enumerate(segs)]
         new = replace(state, keys=tuple(keys), segments=tuple(segs), hand=out_rig, space="rig")

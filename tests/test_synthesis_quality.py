@@ -396,3 +396,21 @@ def test_a_retargeted_replay_is_low_passed_once_more(tmp_path, rig):
     np.testing.assert_array_equal(out[:, :6], raw[:, :6])
     np.testing.assert_allclose(out[:, 6:], smooth_replay(raw[:, 6:], 1), atol=1e-15)
     assert np.abs(np.diff(out[:, 6:], axis=0)).max() < np.abs(np.diff(raw[:, 6:], axis=0)).max()
+
+
+def test_a_correction_may_not_pop_where_the_path_is_slow_whatever_the_track_does_elsewhere():
+    """A detour / retreat between two keys is measured against the path's own steps there: a fast
+    observed transition elsewhere in the track (0.4 rad in a frame) does not allow a 0.18 rad step
+    where the interpolated path moves 0.03 rad a frame (steps up to 0.06 rad are no pop)."""
+    from hoconv_plugins.synthesis.geometry import _no_new_pop
+    poses = np.zeros((30, 26))
+    poses[:, 6] = np.r_[np.zeros(5), np.full(25, 0.4)]          # a jump at frame 5 (a replay)
+    poses[10:21, 7] = np.linspace(0.0, 0.3, 11)                   # the slow path over frames 10..20
+    poses[21:, 7] = 0.3
+    trial = poses.copy()
+    trial[15:21, 7] = 0.3                                          # half of the move in one frame
+    trial[14, 7] = 0.12
+    assert not _no_new_pop(poses, trial, 10, 20)
+    gentle = poses.copy()
+    gentle[10:21, 7] = 0.3 * (np.linspace(0.0, 1.0, 11) ** 1.3)   # uneven, steps <= 0.05 rad
+    assert _no_new_pop(poses, gentle, 10, 20)

@@ -805,9 +805,11 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
 
 def _no_new_pop(poses, trial, lo, hi) -> bool:
     """No finger angle of ``trial`` changes more in a frame of ``lo..hi`` than the largest change
-    anywhere in the track ``poses`` (or 0.06 rad), give or take 0.005 rad: the detour's quicker
-    travel or the retreat's relaxed fingers make no new largest step."""
-    track_step = float(np.abs(np.diff(poses[:, 6:], axis=0)).max()) if len(poses) > 1 else 0.0
+    of ``poses`` over the same frames (or 0.06 rad), give or take 0.005 rad: the detour's quicker
+    travel or the retreat's relaxed fingers make no new pop there (a fast observed transition
+    elsewhere in the track does not license one: the phone's detour between two key presses moved
+    the thumb 10.6 degrees in a frame, the interpolated path 4.3)."""
+    track_step = float(np.abs(np.diff(poses[lo:hi + 1, 6:], axis=0)).max()) if hi > lo else 0.0
     return float(np.abs(np.diff(trial[lo:hi + 1, 6:], axis=0)).max()) <= max(track_step, 0.06) + 0.005
 
 

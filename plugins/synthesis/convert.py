@@ -13,11 +13,15 @@ def convert(src, dst, *, rig="adult_right", hand=None, package=None, packages=()
             timings=None, progress=None, **pass_options) -> dict:
     """Convert ``src`` to ``dst``; returns the report (also written to ``report`` if given).
     ``progress``: a line naming the running step on stderr (default: on a terminal, not with -q)."""
+    import json
+
     from hoconv import api, package as pkgmod
+    from hoconv.asset import atomic_output
     from hoconv.progress import Progress
     from hoconv.rig import load_rig
 
-    from .pipeline import pass_order, registered_passes
+    from . import metrics
+    from .pipeline import check_finite, pass_order, registered_passes, synthesize
     from .track import find_object_node
 
     t_all = time.perf_counter()
@@ -43,55 +47,38 @@ def convert(src, dst, *, rig="adult_right", hand=None, package=None, packages=()
     opts["allow_unreachable"] = bool(allow_unreachable)
     if hand:
         opts["hand"] = hand
-    bar = Progress(len(pass_order(passes, registered_passes())) + 3, "convert", enabled=progress, rate=False)
+    # a line naming the running step: track, every pass, metrics, write
+    with Progress(len(pass_order(passes, registered_passes())) + 3, "convert", enabled=progress, rate=False) as bar:
+        def stage(name):
+            bar.desc = f"convert: {name:<11}"
+            bar.update(1, force=True)
 
-    def stage(name):   # track, every pass, metrics, write
-        bar.desc = f"convert: {name:<11}"
-        bar.update(1, force=True)
-    try:
-        return _convert(src, dst, asset, node, path, pkg, the_rig, opts, passes, contacts, fps, in_place, report,
-                        timings, t_all, stage)
-    finally:
-        bar.close()
-
-
-def _convert(src, dst, asset, node, path, pkg, the_rig, opts, passes, contacts, fps, in_place, report, timings,
-             t_all, stage) -> dict:
-    import json
-
-    from hoconv import api
-    from hoconv.asset import atomic_output
-
-    from . import metrics
-    from .pipeline import check_finite, synthesize
-
-    object_id = pkg.object_id
-    motion, state = synthesize(asset, pkg, the_rig, passes=passes, contacts=contacts, object_name=node, fps=fps,
-                               timings=timings, stage=stage, **opts)
-    check_finite(motion)
-    stage("metrics")
-    t = time.perf_counter()
-    figures = metrics.compute(state, motion)
-    timings["metrics"] = time.perf_counter() - t
-    prov = pkg.meta.get("provenance", {})
-    record = {
-        "version": __version__,
-        "object": object_id, "object_node": node,
-        "package": {"id": object_id, "file": path.name, "sha256": pkg.sha256, "kind": prov.get("kind", "trained")},
-        "passes": list(state.log.get("passes", [])),
-        "options": {"rig": the_rig.name, "hand": the_rig.side, "alpha": float(opts.get("alpha", 10.0)), "fps": fps},
-        "metrics": figures,
-        "warnings": list(state.warnings),
-    }
-    stage("write")
-    t = time.perf_counter()
-    conv_warnings = []
-    target = api.as_kind(asset, api.output_kind(dst), conv_warnings)  # e.g. in.usda -> out.glb
-    record["warnings"] += conv_warnings
-    anims = target.animation_names()
-    out = target.with_hand(the_rig, motion, animation=anims[0] if anims else None, extras=record)
-    api.write(out, dst, in_place=in_place)
-    timings["write"] = time.perf_counter() - t
+        motion, state = synthesize(asset, pkg, the_rig, passes=passes, contacts=contacts, object_name=node, fps=fps,
+                                   timings=timings, stage=stage, **opts)
+        check_finite(motion)
+        stage("metrics")
+        t = time.perf_counter()
+        figures = metrics.compute(state, motion)
+        timings["metrics"] = time.perf_counter() - t
+        prov = pkg.meta.get("provenance", {})
+        record = {
+            "version": __version__,
+            "object": object_id, "object_node": node,
+            "package": {"id": object_id, "file": path.name, "sha256": pkg.sha256, "kind": prov.get("kind", "trained")},
+            "passes": list(state.log.get("passes", [])),
+            "options": {"rig": the_rig.name, "hand": the_rig.side, "alpha": float(opts.get("alpha", 10.0)), "fps": fps},
+            "metrics": figures,
+            "warnings": list(state.warnings),
+        }
+        stage("write")
+        t = time.perf_counter()
+        conv_warnings = []
+        target = api.as_kind(asset, api.output_kind(dst), conv_warnings)  # e.g. in.usda -> out.glb
+        record["warnings"] += conv_warnings
+        anims = target.animation_names()
+        out = target.with_hand(the_rig, motion, animation=anims[0] if anims else None, extras=record)
+        api.write(out, dst, in_place=in_place)
+        timings["write"] = time.perf_counter() - t
     timings["total"] = time.perf_counter() - t_all
     rep = dict(record, input=str(src), output=str(dst), timings={k: round(v, 4) for k, v in timings.items()})
     if report is not None:

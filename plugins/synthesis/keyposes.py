@@ -135,8 +135,13 @@ def warm_start(package, state_name, contact, ref, sigma: float = 0.005, k: int =
     return geo.make_pose(wrist, (w[:, None] * ang[sel]).sum(0), ref)
 
 
+def _pose_at(times, poses, t) -> np.ndarray:
+    """(26,) poses (M, 26) at ``times`` (M,) linearly interpolated at time ``t``."""
+    return np.array([np.interp(t, times, poses[:, d]) for d in range(poses.shape[1])])
+
+
 def _segment_pose(seg, t) -> np.ndarray:
-    return np.array([np.interp(t, seg.times, seg.poses[:, d]) for d in range(seg.poses.shape[1])])
+    return _pose_at(seg.times, seg.poses, t)
 
 
 def wrist_speed(times, wrist) -> tuple[float, float]:
@@ -187,7 +192,7 @@ def contact_groups(contacts) -> list[tuple]:
 def replay_does(state: SynthState, times, poses, contact, reach: float) -> bool:
     """Whether a replay (``times (M,)``, ``poses (M, 26)`` in the current anatomy) is doing
     ``contact``: its ``*_tip`` lies within ``reach`` of the target at the contact's time."""
-    sp = np.array([np.interp(contact.time, times, poses[:, d]) for d in range(poses.shape[1])])
+    sp = _pose_at(times, poses, contact.time)
     tip = JOINT_INDEX[f"{contact.finger}_tip"]
     return bool(np.linalg.norm(geo.joint_world(state.hand, sp[None], state.ref)[0, tip, :3, 3] - contact.target_obj) <= reach)
 

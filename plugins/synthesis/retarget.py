@@ -36,7 +36,7 @@ import numpy as np
 from hoconv.hand import FINGERS, JOINT_INDEX, finger_chain
 
 from . import geometry as geo
-from .keyposes import check_reach, solve_contact
+from .keyposes import check_reach, smooth_replay, solve_contact
 from .state import SynthState, replace
 
 DEFAULTS = {"hand": None, "gn_iterations": 20, "depenetrate": True, "tip_tolerance": 0.001,
@@ -204,14 +204,12 @@ def retarget(**options):
             keys.append(replace(k, pose=res[n]))
             n += 1
         segs = []
-        from .keyposes import smooth_replay
+        # (the tip-keeping fit amplifies a replay's frame-to-frame changes where a finger is near
+        # straight: the cup's thumb 7.9 -> 13.8 degrees a frame; low-passed once more)
+        passes = int(opts["smooth_retargeted"])
         for g in state.segments:
-            # (the tip-keeping fit amplifies a replay's frame-to-frame changes where a finger is
-            # near straight: the cup's thumb 7.9 -> 13.8 degrees a frame; low-passed once more)
-            p = res[n:n + len(g.poses)]
-            k = int(opts["smooth_retargeted"])
-            if k > 0:
-                p = np.concatenate([p[:, :6], smooth_replay(p[:, 6:], k)], axis=1)
+            p = np.array(res[n:n + len(g.poses)])
+            p[:, 6:] = smooth_replay(p[:, 6:], passes)
             segs.append(replace(g, poses=p))
             n += len(g.poses)
         segs = [replace(g, theta1=res[n + i]) for i, g in enumerate(segs)]
@@ -252,11 +250,13 @@ def _refine(state: SynthState, opts) -> SynthState:
             prev = (k, x, fingers)
             x = geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], keep=fingers)
             info["wrist_move"] = 0.0  # checked by the keyposes pass
-            jw = geo.joint_world(rig, x[None], state.ref)[0]
-            for c in group:   # each finger's own miss (info's tip_error is the group's largest)
-                check_reach(c, {**info, "tip_error": float(np.linalg.norm(
-                    jw[JOINT_INDEX[f"{c.finger}_tip"], :3, 3] - c.target_obj)) if len(group) > 1 else info["tip_error"]},
-                    opts, warnings, state.options.get("_path"))
+            if len(group) == 1:
+                check_reach(group[0], info, opts, warnings, state.options.get("_path"))
+            else:   # each finger's own miss (info's tip_error is the group's largest)
+                jw = geo.joint_world(rig, x[None], state.ref)[0]
+                for c in group:
+                    miss = float(np.linalg.norm(jw[JOINT_INDEX[f"{c.finger}_tip"], :3, 3] - c.target_obj))
+                    check_reach(c, {**info, "tip_error": miss}, opts, warnings, state.options.get("_path"))
             keys[i] = replace(k, pose=x, info={**k.info, "tip_error": info["tip_error"],
                                                 "penetration": info["penetration"]})
         elif opts["depenetrate"] and sdf is not None and n_dep < opts["max_depenetrate"]:

@@ -74,80 +74,101 @@ class Penetration:
         del rw
         self._entries = None
 
+    #: frames per block of :meth:`per_frame` (fixed: a block's result does not depend on how
+    #: the blocks are spread over processes)
+    BLOCK = 32
+
     def per_frame(self, jw_obj, part_tf) -> np.ndarray:
-        """(T,) max depth (m, >= 0) for joint transforms in the object's frame (T, 26, 4, 4)."""
+        """(T,) max depth (m, >= 0) for joint transforms in the object's frame (T, 26, 4, 4).
+
+        Computed in blocks of :attr:`BLOCK` frames; from 4 blocks on they are spread over the
+        machine's cores (:func:`hoconv.parallel.map_blocks`), the result the same either way."""
+        from hoconv.parallel import map_blocks
+
+        jw_obj = np.asarray(jw_obj)
+        part_tf = np.asarray(part_tf)
         T = len(jw_obj)
-        out = np.zeros(T)
-        if self.sdf is None or not len(self.sdf):
-            return out
+        if self.sdf is None or not len(self.sdf) or not T:
+            return np.zeros(T)
+        self._prepare()
+        starts = list(range(0, T, self.BLOCK))
+        run = lambda a: self._block(jw_obj[a:a + self.BLOCK], part_tf[a:a + self.BLOCK])  # noqa: E731
+        parts = map_blocks(run, starts) if len(starts) >= 4 else [run(a) for a in starts]
+        return np.concatenate(parts)
+
+    def _prepare(self) -> None:
+        """The skinning matrix and the groups' arrays (once, before any block is spread over
+        processes)."""
+        if self._entries is not None:
+            return
+        from scipy import sparse
+
         W = np.asarray(self.rig.skin_weights)
         J = np.asarray(self.rig.skin_joints)
         V = np.asarray(self.rig.vertices)
+        # linear blend skinning as one sparse product: vertex v = sum_k w_k M_(j_k) ibind v, so with
+        # S[v, 4 j + c] = sum of w_k (ibind_j v)_c over v's influences k on joint j, the skinned
+        # vertices of a frame are S @ (the joints' 3x4 matrices, stacked)
+        vert_group = np.full(len(V) + 1, -1)
+        for g, (_k, idx, _c, _r) in enumerate(self.groups):
+            vert_group[idx] = g
+        ent_v = np.repeat(np.arange(len(V)), J.shape[1])
+        ent_j, ent_w = J.reshape(-1), W.reshape(-1)
+        keep = ent_w > 0
+        ent_v, ent_j, ent_w = ent_v[keep], ent_j[keep], ent_w[keep]
+        Vh = np.concatenate([V, np.ones((len(V), 1))], axis=1)
+        ent_a = np.einsum("eij,ej->ei", self.ibind[ent_j], Vh[ent_v]) * ent_w[:, None]  # (E, 4)
+        S = sparse.csr_matrix((ent_a.reshape(-1), (np.repeat(ent_v, 4), (4 * ent_j[:, None] + np.arange(4)).reshape(-1))),
+                              shape=(len(V), 26 * 4))
+        S.sum_duplicates()
+        S.sort_indices()
         gj = np.array([g[0] for g in self.groups])
         gc = np.stack([g[2] for g in self.groups])
         gr = np.array([g[3] for g in self.groups])
+        self._entries = (vert_group, S, gj, gc, gr)
+
+    def _block(self, jw_obj, part_tf) -> np.ndarray:
+        """:meth:`per_frame` of one block of frames."""
+        T = len(jw_obj)
+        out = np.zeros(T)
+        vert_group, S, gj, gc, gr = self._entries
         jg = jw_obj[:, gj]
         centres = np.einsum("tgij,gj->tgi", jg[..., :3, :3], gc) + jg[..., :3, 3]
-        dc = batched_sd(self.sdf, centres.reshape(-1, 3), np.repeat(np.arange(T), len(gj)), part_tf, 0.05)
-        near = dc.reshape(T, len(gj)) < gr[None]
+        near = _near_groups(self.sdf, centres, gr, part_tf)
+        fr = np.flatnonzero(near.any(axis=1))
+        if not len(fr):
+            return out
         inv = np.linalg.inv(part_tf)  # (T, P, 4, 4)
-        K = len(self.sdf.scenes)
-        if self._entries is None:
-            # linear blend skinning as one product per joint: vertex v = sum_k w_k M_(j_k) ibind v;
-            # the pre-weighted joint-space coordinates of every (vertex, influence) entry are constant
-            vert_group = np.full(len(V) + 1, -1)
-            for g, (_k, idx, _c, _r) in enumerate(self.groups):
-                vert_group[idx] = g
-            ent_v = np.repeat(np.arange(len(V)), J.shape[1])
-            ent_j, ent_w = J.reshape(-1), W.reshape(-1)
-            keep = ent_w > 0
-            ent_v, ent_j, ent_w = ent_v[keep], ent_j[keep], ent_w[keep]
-            Vh = np.concatenate([V, np.ones((len(V), 1))], axis=1)
-            ent_a = np.einsum("eij,ej->ei", self.ibind[ent_j], Vh[ent_v]) * ent_w[:, None]  # (E, 4)
-            per_joint = [(j, ent_v[ent_j == j], ent_a[ent_j == j]) for j in range(26) if np.any(ent_j == j)]
-            self._entries = (vert_group, per_joint)
-        vert_group, per_joint = self._entries
-        locs, fids = [[] for _ in range(K)], [[] for _ in range(K)]
-        rows = np.flatnonzero(near.any(axis=1))
-        for a in range(0, len(rows), 32):
-            fr = rows[a:a + 32]
-            nf = np.concatenate([near[fr], np.zeros((len(fr), 1), bool)], axis=1)  # group -1 -> never
-            vm = nf.any(axis=0)[vert_group[:-1]]
-            vsel = np.flatnonzero(vm)
-            slot = np.full(len(V), -1)
-            slot[vsel] = np.arange(len(vsel))
-            p = np.zeros((len(fr), 3, len(vsel)))
-            for j, ev, ea in per_joint:
-                m = vm[ev]
-                if m.any():
-                    p[:, :, slot[ev[m]]] += jw_obj[fr, j, :3, :] @ ea[m].T
-            use = nf[:, vert_group[vsel]]  # (F, n): the vertex's group is near in that frame
-            for k in range(K):
-                loc = np.swapaxes(inv[fr, k, :3, :3] @ p, 1, 2) + inv[fr, k, None, :3, 3]  # (F, n, 3)
-                lo, hi = self.sdf.bounds[k]
-                sel = use & np.all((loc > lo - 0.002) & (loc < hi + 0.002), axis=2)
-                if sel.any():
-                    locs[k].append(loc[sel])
-                    fids[k].append(np.broadcast_to(fr[:, None], sel.shape)[sel])
-        for k in range(K):
-            if locs[k]:
-                np.maximum.at(out, np.concatenate(fids[k]), self.sdf.depth_inside(k, np.concatenate(locs[k])))
+        nf = np.concatenate([near[fr], np.zeros((len(fr), 1), bool)], axis=1)  # group -1 -> never
+        vsel = np.flatnonzero(nf.any(axis=0)[vert_group[:-1]])
+        M = np.ascontiguousarray(np.swapaxes(jw_obj[fr, :, :3, :], 1, 2)).reshape(len(fr) * 3, 26 * 4)
+        p = np.asarray(S[vsel] @ M.T).T.reshape(len(fr), 3, len(vsel))  # (F, 3, n)
+        use = nf[:, vert_group[vsel]]  # (F, n): the vertex's group is near in that frame
+        for k in range(len(self.sdf.scenes)):
+            loc = np.swapaxes(inv[fr, k, :3, :3] @ p, 1, 2) + inv[fr, k, None, :3, 3]  # (F, n, 3)
+            lo, hi = self.sdf.bounds[k]
+            sel = use & np.all((loc > lo - 0.002) & (loc < hi + 0.002), axis=2)
+            if sel.any():
+                np.maximum.at(out, np.broadcast_to(fr[:, None], sel.shape)[sel], self.sdf.depth_inside(k, loc[sel]))
         return out
 
 
-def batched_sd(sdf, points, frames, part_tf, margin) -> np.ndarray:
-    """Signed distance of object-frame ``points`` (N, 3), point n posed as ``part_tf[frames[n]]``."""
-    out = np.full(len(points), float(margin))
+def _near_groups(sdf, centres, radius, part_tf) -> np.ndarray:
+    """(T, G) whether group g's bounding sphere (centre (T, G, 3) object frame, ``radius`` (G,))
+    reaches into a part in frame t: its centre's signed distance below the radius. A centre
+    farther than the radius outside a part's box cannot be (no query)."""
+    T, G = centres.shape[:2]
+    near = np.zeros((T, G), bool)
     for k, sc in enumerate(sdf.scenes):
-        inv = np.linalg.inv(part_tf[:, k])[frames]
-        local = np.einsum("nij,nj->ni", inv[:, :3, :3], points) + inv[:, :3, 3]
+        inv = np.linalg.inv(part_tf[:, k])
+        local = np.einsum("tij,tgj->tgi", inv[:, :3, :3], centres) + inv[:, None, :3, 3]
         lo, hi = sdf.bounds[k]
-        sel = np.all((local > lo - margin) & (local < hi + margin), axis=1)
+        sel = np.all((local > lo - radius[None, :, None]) & (local < hi + radius[None, :, None]), axis=2) & ~near
         if sel.any():
-            # (a cull with centimetres of slack: open3d's float32 distance is plenty)
+            # (a conservative cull: open3d's float32 distance is plenty)
             d = sc.compute_signed_distance(sdf._o3d.core.Tensor(local[sel].astype(np.float32)), nsamples=3).numpy()
-            out[sel] = np.minimum(out[sel], d.astype(np.float64))
-    return out
+            near[sel] = d < np.broadcast_to(radius[None], (T, G))[sel]
+    return near
 
 
 def compute(state, motion, sdf=None) -> dict:

@@ -94,6 +94,8 @@ class _Kinematics:
         n = len(rig.dofs)
         self.d1 = np.array([b[0] if len(b) > 0 else n for b in self.by_joint])
         self.d2 = np.array([b[1] if len(b) > 1 else n for b in self.by_joint])
+        self.one = np.array([j for j, b in enumerate(self.by_joint) if len(b) == 1], dtype=np.int64)
+        self.two = np.array([j for j, b in enumerate(self.by_joint) if len(b) == 2], dtype=np.int64)
 
 
 _KIN: dict = {}
@@ -152,8 +154,14 @@ def joint_world(rig: HandRig, poses, ref) -> np.ndarray:
     root = JOINT_INDEX["wrist"]
     R[:, root], t[:, root] = W[:, :3, :3], W[:, :3, 3]
     if kin.simple:
-        D = np.concatenate([D, np.broadcast_to(np.eye(3), (N, 1, 3, 3))], axis=1)
-        loc = kin.rest_r[None] @ D[:, kin.d1] @ D[:, kin.d2]  # (N, 26, 3, 3)
+        # local rotations rest * R(dof0) * R(dof1) (N, 26, 3, 3), the products only where a joint
+        # has DOFs (the same numbers: a product with the identity is exact)
+        loc = np.empty((N, 26, 3, 3))
+        loc[:] = kin.rest_r[None]
+        if len(kin.one):
+            loc[:, kin.one] = kin.rest_r[kin.one][None] @ D[:, kin.d1[kin.one]]
+        if len(kin.two):
+            loc[:, kin.two] = kin.rest_r[kin.two][None] @ D[:, kin.d1[kin.two]] @ D[:, kin.d2[kin.two]]
         for js, ps in kin.levels:
             Rp = R[:, ps]
             R[:, js] = Rp @ loc[:, js]
@@ -728,7 +736,7 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
         return poses
     surface = surface or HandSurface(rig)
     inner = np.arange(lo if open_start else lo + 1, hi + 1 if open_end else hi)
-    depth = penetration.per_frame(joint_world(rig, poses[inner], ref), part_tf[inner])
+    depth = penetration.of_poses(poses[inner], ref, part_tf[inner])
     if not (open_start or open_end) and np.any(depth > tolerance):
         # between two keys, first the whole path: lift off, travel, descend
         trial, d2 = detour(rig, poses, ref, sdf, penetration, part_tf, lo, hi, tolerance, hold=ramp)
@@ -776,7 +784,7 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
             if np.abs(start - poses[f]).max() > 1e-3:
                 s_ = np.linspace(0.0, 1.0, 21)
                 cand = poses[f][None] + s_[:, None] * (start - poses[f])[None]
-                dd = penetration.per_frame(joint_world(rig, cand, ref), np.repeat(part_tf[f][None], len(s_), 0))
+                dd = penetration.of_poses(cand, ref, np.repeat(part_tf[f][None], len(s_), 0))
                 ok = np.flatnonzero(dd <= tolerance)
                 if len(ok):
                     j = int(ok[0])
@@ -789,7 +797,7 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
         if x is not None:
             trial = poses.copy()
             trial[lo:hi + 1] += bump[:, None] * (x - poses[f])[None]
-            d2 = penetration.per_frame(joint_world(rig, trial[inner], ref), part_tf[inner])
+            d2 = penetration.of_poses(trial[inner], ref, part_tf[inner])
         if trial is None or not _accept(poses, trial, depth, d2, lo, hi, keep_steps):
             # the local corrections fail (the hand sweeps through a part on its way between two
             # keys, or a part closes onto a frozen hand): the hand retreats, eased in and out over
@@ -854,12 +862,12 @@ def retreat(rig: HandRig, poses, ref, penetration, part_tf, f: int, bump, inner,
     trials[:, lo:hi + 1] += s_[:, None, None] * bump[None, :, None] * unit[None, None]
     win = trials[:, lo:hi + 1][:, sub].reshape(-1, 26)
     tf = np.repeat(np.asarray(part_tf)[inner][None], len(s_), axis=0).reshape((-1,) + np.asarray(part_tf).shape[1:])
-    dd = penetration.per_frame(joint_world(rig, win, ref), tf).reshape(len(s_), len(sub))
+    dd = penetration.of_poses(win, ref, tf).reshape(len(s_), len(sub))
     worst = dd.max(axis=1)
     ok = np.flatnonzero(worst <= tolerance)
     if len(ok):
         j = int(ok[0])
-        d0 = float(penetration.per_frame(joint_world(rig, poses[inner], ref), np.asarray(part_tf)[inner]).max()) \
+        d0 = float(penetration.of_poses(poses[inner], ref, np.asarray(part_tf)[inner]).max()) \
             if j == 0 else worst[j - 1]
         sp = 0.0 if j == 0 else s_[j - 1]
         a0, a1 = d0 - tolerance, worst[j] - tolerance
@@ -870,7 +878,7 @@ def retreat(rig: HandRig, poses, ref, penetration, part_tf, f: int, bump, inner,
         sj = float(s_[int(np.argmin(np.round(worst, 5)))])
     trial = poses.copy()
     trial[lo:hi + 1] += sj * bump[:, None] * unit[None]
-    d2 = penetration.per_frame(joint_world(rig, trial[inner], ref), np.asarray(part_tf)[inner])
+    d2 = penetration.of_poses(trial[inner], ref, np.asarray(part_tf)[inner])
     return trial, d2
 
 
@@ -923,7 +931,7 @@ def detour(rig: HandRig, poses, ref, sdf, penetration, part_tf, lo: int, hi: int
     s_ = np.linspace(0.0, 1.0, steps + 1)
     trials = (base[None] + s_[:, None, None] * unit[None])[:, 1:-1]
     tf = np.repeat(np.asarray(part_tf)[inner][None], len(s_), axis=0).reshape((-1,) + np.asarray(part_tf).shape[1:])
-    dd = penetration.per_frame(joint_world(rig, trials.reshape(-1, 26), ref), tf).reshape(len(s_), len(inner))
+    dd = penetration.of_poses(trials.reshape(-1, 26), ref, tf).reshape(len(s_), len(inner))
     worst = dd.max(axis=1)
     ok = np.flatnonzero(worst <= tolerance)
     if len(ok):
@@ -938,5 +946,5 @@ def detour(rig: HandRig, poses, ref, sdf, penetration, part_tf, lo: int, hi: int
     out = poses.copy()
     out[lo:hi + 1] = base + sj * unit
     out[lo], out[hi] = poses[lo], poses[hi]
-    d2 = penetration.per_frame(joint_world(rig, out[inner], ref), np.asarray(part_tf)[inner])
+    d2 = penetration.of_poses(out[inner], ref, np.asarray(part_tf)[inner])
     return out, d2

@@ -96,6 +96,23 @@ class Penetration:
         parts = map_blocks(run, starts) if len(starts) >= 4 else [run(a) for a in starts]
         return np.concatenate(parts)
 
+    def of_poses(self, poses, ref, part_tf) -> np.ndarray:
+        """:meth:`per_frame` of pose vectors (T, 26) (reference rotation ``ref``): each block's
+        joint transforms computed where the block is (in the worker; never all at once)."""
+        from hoconv.parallel import map_blocks
+
+        poses = np.asarray(poses, dtype=np.float64).reshape(-1, 26)
+        part_tf = np.asarray(part_tf)
+        T = len(poses)
+        if self.sdf is None or not len(self.sdf) or not T:
+            return np.zeros(T)
+        self._prepare()
+        starts = list(range(0, T, self.BLOCK))
+        B = self.BLOCK
+        run = lambda a: self._block(geo.joint_world(self.rig, poses[a:a + B], ref), part_tf[a:a + B])  # noqa: E731
+        parts = map_blocks(run, starts) if len(starts) >= 4 else [run(a) for a in starts]
+        return np.concatenate(parts)
+
     def _prepare(self) -> None:
         """The skinning matrix and the groups' arrays (once, before any block is spread over
         processes)."""

@@ -1,0 +1,109 @@
+"""hoconv.parallel: work spread over forked processes gives the serial result, in order, on any
+number of workers; failures surface in the calling process; no fork where it is unsafe."""
+from __future__ import annotations
+
+import os
+import sys
+import threading
+
+import numpy as np
+import pytest
+
+from hoconv import load_rig, parallel
+from hoconv_plugins.synthesis import geometry as geo
+from hoconv_plugins.synthesis.metrics import Penetration
+
+linux = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork workers are Linux only")
+
+
+def _square(x):
+    return x * x
+
+
+@pytest.mark.parametrize("workers", [1, 2, 3, 7])
+def test_results_in_order_on_any_number_of_workers(workers):
+    items = list(range(11))
+    assert parallel.map_blocks(_square, items, workers=workers) == [x * x for x in items]
+    assert parallel.map_blocks(_square, [], workers=workers) == []
+
+
+@linux
+def test_items_run_in_other_processes_unless_one_job(monkeypatch):
+    me = os.getpid()
+    pids = parallel.map_blocks(lambda _x: os.getpid(), range(4), workers=2)
+    assert pids[0] == me and pids[2] == me      # item i goes to worker i mod 2
+    assert pids[1] != me and pids[1] == pids[3]
+    monkeypatch.setenv("HOCONV_JOBS", "1")
+    assert parallel.jobs() == 1
+    assert set(parallel.map_blocks(lambda _x: os.getpid(), range(4))) == {me}
+    monkeypatch.setenv("HOCONV_JOBS", "3")
+    assert parallel.jobs() == 3
+
+
+@linux
+def test_no_fork_while_other_threads_run():
+    me = os.getpid()
+    stop = threading.Event()
+    t = threading.Thread(target=stop.wait)
+    t.start()
+    try:
+        assert set(parallel.map_blocks(lambda _x: os.getpid(), range(4), workers=2)) == {me}
+    finally:
+        stop.set()
+        t.join()
+
+
+@linux
+def test_no_nested_workers():
+    me = os.getpid()
+
+    def inner(_x):
+        return parallel.map_blocks(lambda _y: os.getpid(), range(2), workers=2)
+
+    res = parallel.map_blocks(inner, range(2), workers=2)
+    assert me in res[0] and len(set(res[0])) == 2          # this process forks
+    assert len(set(res[1])) == 1 and res[1][0] != me   # a worker does not
+
+
+@linux
+def test_a_failing_worker_raises_here_with_the_error():
+    def boom(x):
+        if x == 3:
+            raise ValueError(f"item {x} is bad")
+        return x
+
+    with pytest.raises(ValueError, match="item 3 is bad"):
+        parallel.map_blocks(boom, range(4), workers=2)   # item 3 runs in the worker first
+
+
+@linux
+def test_large_results_come_back_whole():
+    out = parallel.map_blocks(lambda k: np.full(300_000, float(k)), range(3), workers=3)
+    assert [float(a[-1]) for a in out] == [0.0, 1.0, 2.0] and all(len(a) == 300_000 for a in out)
+
+
+def test_penetration_is_the_same_on_one_or_several_workers(monkeypatch):
+    import trimesh
+
+    rig = load_rig("adult_right")
+    box = trimesh.creation.box(extents=(0.2, 0.02, 0.2))
+    box.apply_translation((0.0, -0.02, -0.1))
+    sdf = geo.ObjectSDF([("box", np.asarray(box.vertices), np.asarray(box.faces))])
+    rng = np.random.default_rng(5)
+    T = 4 * Penetration.BLOCK + 7                # enough blocks to spread
+    P = np.zeros((T, 26))
+    P[:, 6:] = rng.uniform(-0.2, 0.6, size=(T, 20))
+    P[:, 1] = np.linspace(-0.01, 0.06, T)
+    tf = np.repeat(np.eye(4)[None, None], T, 0)
+    got = {}
+    for jobs in ("1", "2", "3"):
+        monkeypatch.setenv("HOCONV_JOBS", jobs)
+        pen = Penetration(rig, sdf)
+        got[jobs] = (pen.of_poses(P, np.eye(3), tf), pen.per_frame(geo.joint_world(rig, P, np.eye(3)), tf))
+    for jobs in ("2", "3"):
+        assert np.array_equal(got[jobs][0], got["1"][0]) and np.array_equal(got[jobs][1], got["1"][0])
+    d = got["1"][0]
+    assert d.max() > 0.005 and d.min() < 0.5 * d.max()   # the hand goes into the box by varying depths
+    jw = geo.joint_world(rig, P[::13], np.eye(3))
+    want = [max(0.0, -float(sdf.sd(rig.skin(jw[i]), tf[0]).min())) for i in range(len(jw))]
+    np.testing.assert_allclose(d[::13], want, atol=1e-6)

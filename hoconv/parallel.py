@@ -40,6 +40,11 @@ def jobs() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+def in_worker() -> bool:
+    """Whether this process is a worker of :func:`map_blocks`."""
+    return _IN_WORKER
+
+
 def can_fork() -> bool:
     return (not _IN_WORKER and sys.platform.startswith("linux") and hasattr(os, "fork")
             and threading.active_count() == 1)

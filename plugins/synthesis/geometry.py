@@ -315,6 +315,15 @@ def open3d_core():
     return mod
 
 
+def query_threads() -> int:
+    """Threads of an open3d query: its default (every core) here, one in a worker process of
+    :mod:`hoconv.parallel` (the workers already fill the cores). Each point's answer is the same
+    either way."""
+    from hoconv import parallel
+
+    return 1 if parallel.in_worker() else 0
+
+
 def closest_on_triangles(tri, p) -> np.ndarray:
     """(N, 3) closest points of triangles (N, 3, 3) to points (N, 3), in float64: Ericson's
     "ClosestPtPointTriangle" (Real-Time Collision Detection 5.1.5) over all rows at once, its
@@ -392,9 +401,9 @@ class ObjectSDF:
         sc = self.scenes[k]
         q = o3.core.Tensor(np.ascontiguousarray(local, dtype=np.float32))
         if inside is None:
-            inside = sc.compute_occupancy(q, nsamples=3).numpy() > 0.5
+            inside = sc.compute_occupancy(q, nthreads=query_threads(), nsamples=3).numpy() > 0.5
         sign = np.where(inside, -1.0, 1.0)
-        cp = sc.compute_closest_points(q)
+        cp = sc.compute_closest_points(q, nthreads=query_threads())
         c = closest_on_triangles(self.triangles[k][cp["primitive_ids"].numpy().astype(np.int64)], local)
         v = local - c
         dist = np.linalg.norm(v, axis=1)
@@ -411,7 +420,7 @@ class ObjectSDF:
             return out
         o3 = self._o3d
         q = o3.core.Tensor(np.ascontiguousarray(local, dtype=np.float32))
-        inside = np.flatnonzero(self.scenes[k].compute_occupancy(q, nsamples=3).numpy() > 0.5)
+        inside = np.flatnonzero(self.scenes[k].compute_occupancy(q, nthreads=query_threads(), nsamples=3).numpy() > 0.5)
         if len(inside):
             out[inside] = np.maximum(0.0, -self._query(k, local[inside], np.ones(len(inside), bool))[0])
         return out
@@ -612,18 +621,30 @@ def palm_push(rig: HandRig, pose, ref, sdf: ObjectSDF, part_tf, clearance: float
     surf.ibind = rig.inverse_binds()
     v = surf.points(joint_world(rig, np.asarray(pose)[None], ref))[0]
     back = wrist_matrix(pose, ref)[:3, 1]
+    # a vertex's distance changes by at most |s - s0| when the hand moves by s - s0 (unit
+    # direction): one whose last distance (or the +0.01 cap, itself a lower bound) minus that is
+    # above the clearance cannot be in the way at s, and is not queried again (the same answers)
+    bound = np.full(len(v), -np.inf)
+    at = np.zeros(len(v))
 
-    def depth(s):
-        return float(-np.min(sdf.sd(v + s * back, part_tf, margin=0.01))) + clearance
+    def inside(s) -> bool:
+        """Whether some palm vertex lies closer than ``clearance`` to the object (or in it) at
+        push ``s``."""
+        ask = np.flatnonzero(bound - np.abs(s - at) < clearance + 1e-6)
+        if not len(ask):
+            return False
+        d = sdf.sd(v[ask] + s * back, part_tf, margin=0.01)
+        bound[ask], at[ask] = d, s
+        return bool(np.min(d) < clearance)
 
-    if depth(0.0) <= 0.0:
+    if not inside(0.0):
         return np.asarray(pose, dtype=np.float64), 0.0
     lo, hi = 0.0, max_push
-    if depth(hi) > 0.0:
+    if inside(hi):
         return np.asarray(pose, dtype=np.float64), 0.0
     for _ in range(14):
         mid = 0.5 * (lo + hi)
-        if depth(mid) > 0.0:
+        if inside(mid):
             lo = mid
         else:
             hi = mid

@@ -183,7 +183,8 @@ def _near_groups(sdf, centres, radius, part_tf) -> np.ndarray:
         sel = np.all((local > lo - radius[None, :, None]) & (local < hi + radius[None, :, None]), axis=2) & ~near
         if sel.any():
             # (a conservative cull: open3d's float32 distance is plenty)
-            d = sc.compute_signed_distance(sdf._o3d.core.Tensor(local[sel].astype(np.float32)), nsamples=3).numpy()
+            d = sc.compute_signed_distance(sdf._o3d.core.Tensor(local[sel].astype(np.float32)),
+                                          nthreads=geo.query_threads(), nsamples=3).numpy()
             near[sel] = d < np.broadcast_to(radius[None], (T, G))[sel]
     return near
 

@@ -61,8 +61,18 @@ def test_no_nested_workers():
         return parallel.map_blocks(lambda _y: os.getpid(), range(2), workers=2)
 
     res = parallel.map_blocks(inner, range(2), workers=2)
-    assert me in res[0] and len(set(res[0])) == 2          # this process forks
-    assert len(set(res[1])) == 1 and res[1][0] != me   # a worker does not
+    assert set(res[0]) == {me}                   # this process's own share: the cores are busy
+    assert len(set(res[1])) == 1 and res[1][0] != me   # a worker does not fork either
+    assert len(set(inner(0))) == 2               # outside a call it does
+
+
+@linux
+def test_shares_follow_the_cost_estimate():
+    me = os.getpid()
+    cost = [1, 1, 1, 10, 1, 1]                   # item 3 alone costs more than the rest
+    pids = parallel.map_blocks(lambda _x: os.getpid(), range(6), workers=2, cost=cost)
+    assert pids[3] == me and all(p != me for i, p in enumerate(pids) if i != 3)
+    assert parallel.map_blocks(_square, range(6), workers=2, cost=cost) == [x * x for x in range(6)]
 
 
 @linux

@@ -68,6 +68,7 @@ def blend(**options):
     def blend_pass(state: SynthState) -> SynthState:
         times = state.times
         poses = np.array(state.poses if state.poses is not None else np.full((len(times), 26), np.nan))
+        bounds = []
         for g in state.segments:
             idx = np.flatnonzero(in_segment(g, times))
             if len(idx) < 2:
@@ -89,10 +90,11 @@ def blend(**options):
                 out[:, :6] += window(t, a, tc, b)[:, None] * delta[None, :6]
                 out[:, 6:] += window(t, max(a, tc - release), tc, min(b, tc + release))[:, None] * delta[None, 6:]
             poses[idx] = out
-            if opts["clear"]:
-                fa = [int(idx[0])] + [int(idx[np.argmin(np.abs(t - k.time))]) for k in inner] + [int(idx[-1])]
-                poses = clear_intervals(state, poses, [(a, b, False, False) for a, b in zip(fa[:-1], fa[1:]) if b - a >= 2],
-                                        keep_steps=True)
+            fa = [int(idx[0])] + [int(idx[np.argmin(np.abs(t - k.time))]) for k in inner] + [int(idx[-1])]
+            bounds += [(a, b, False, False) for a, b in zip(fa[:-1], fa[1:]) if b - a >= 2]
+        if opts["clear"]:
+            # (every segment's intervals at once, once every segment is blended: spread over the cores)
+            poses = clear_intervals(state, poses, bounds, keep_steps=True)
         return replace(state, poses=poses)
 
     blend_pass.__name__ = "blend"

@@ -56,6 +56,8 @@ def in_segment(seg, times) -> np.ndarray:
 def clear_intervals(state: SynthState, poses, bounds, keep_steps: bool = False) -> np.ndarray:
     """:func:`geometry.clear_interval` on each ``(lo, hi, open_start, open_end)`` frame interval;
     on the output rig only (a hand with a skin and an object with meshes)."""
+    from hoconv.parallel import map_blocks
+
     from . import geometry as geo
     from .metrics import Penetration
 
@@ -66,9 +68,19 @@ def clear_intervals(state: SynthState, poses, bounds, keep_steps: bool = False) 
     cache = state.options.setdefault("_clear_cache", {}) if isinstance(state.options, dict) else {}
     if cache.get("rig") is not rig:
         cache.update(rig=rig, pen=Penetration(rig, sdf, stride=4), surface=geo.HandSurface(rig))
-    for a, b, o0, o1 in bounds:
-        poses = geo.clear_interval(rig, poses, state.ref, sdf, state.track.part_tf, a, b, penetration=cache["pen"],
-                                   surface=cache["surface"], open_start=o0, open_end=o1, keep_steps=keep_steps)
+    cache["pen"].prepare()
+    poses = np.array(poses, dtype=np.float64)
+
+    def one(bound):
+        a, b, o0, o1 = bound
+        out = geo.clear_interval(rig, poses, state.ref, sdf, state.track.part_tf, a, b, penetration=cache["pen"],
+                                 surface=cache["surface"], open_start=o0, open_end=o1, keep_steps=keep_steps)
+        return out[a:b + 1]
+
+    # each interval reads and changes only its own frames (its end frames, key poses, unchanged):
+    # the intervals are independent, spread over the cores (the longest first)
+    for (a, b, _o0, _o1), part in zip(bounds, map_blocks(one, bounds, cost=[b - a for a, b, _, _ in bounds])):
+        poses[a:b + 1] = part
     return poses
 
 

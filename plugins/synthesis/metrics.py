@@ -90,7 +90,7 @@ class Penetration:
         T = len(jw_obj)
         if self.sdf is None or not len(self.sdf) or not T:
             return np.zeros(T)
-        self._prepare()
+        self.prepare()
         starts = list(range(0, T, self.BLOCK))
         run = lambda a: self._block(jw_obj[a:a + self.BLOCK], part_tf[a:a + self.BLOCK])  # noqa: E731
         parts = map_blocks(run, starts) if len(starts) >= 4 else [run(a) for a in starts]
@@ -106,14 +106,14 @@ class Penetration:
         T = len(poses)
         if self.sdf is None or not len(self.sdf) or not T:
             return np.zeros(T)
-        self._prepare()
+        self.prepare()
         starts = list(range(0, T, self.BLOCK))
         B = self.BLOCK
         run = lambda a: self._block(geo.joint_world(self.rig, poses[a:a + B], ref), part_tf[a:a + B])  # noqa: E731
         parts = map_blocks(run, starts) if len(starts) >= 4 else [run(a) for a in starts]
         return np.concatenate(parts)
 
-    def _prepare(self) -> None:
+    def prepare(self) -> None:
         """The skinning matrix and the groups' arrays (once, before any block is spread over
         processes)."""
         if self._entries is not None:

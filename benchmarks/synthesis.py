@@ -15,6 +15,8 @@ For every example (``examples/<name>.glb``):
 * a naive baseline on the same inputs: at every key frame the nearest observed pose (contacts:
   nearest fingertip; transitions: the observed pose at the transition midpoint), linear
   interpolation between key frames, angles copied onto the rig;
+* the held-out demonstration's own ground truth, measured the same way (largest rotation step,
+  SPARC): the range of a real hand, against which a step is or is not a pop;
 * speed: ``hoconv examples/phone_dial.glb`` wall time (a fresh process, start-up included), the
   per-pass times, and the time for the phone animation stretched to 1x/10x/100x frames.
 
@@ -136,6 +138,26 @@ def reproduction(asset_path: Path, cap: Path, pkg_path: Path, baseline: bool) ->
             "reproduction_p95_mm": round(float(np.percentile(err, 95)) * 1000, 3)}
 
 
+def demonstrated(cap: Path) -> dict:
+    """The held-out demonstration's own smoothness, computed as the metrics compute it: the
+    largest per-frame rotation step of a finger joint and the SPARC of the mean fingertip speed
+    (a real hand's range: what "no pop" is measured against)."""
+    from hoconv import so3
+    from hoconv.hand import JOINTS
+    from hoconv_plugins.synthesis import geometry as geo
+    from hoconv_plugins.synthesis.metrics import sparc
+
+    with np.load(cap / "groundtruth" / "frames.npz") as z:
+        t, rot, jw = z["times"], so3.normalize(z["hand_rotations"]), z["joints_world"]
+    fingers = [k for k, j in enumerate(JOINTS) if j not in ("wrist", "palm") and not j.endswith("_tip")]
+    step = np.degrees(so3.angle_between(rot[1:, fingers], rot[:-1, fingers]))
+    fps = 30.0
+    grid = np.arange(t[0], t[-1] + 1e-9, 1.0 / fps)
+    tips = np.stack([np.stack([np.interp(grid, t, jw[:, j, d]) for d in range(3)], -1) for j in geo.TIP_INDEX], 1)
+    speed = np.linalg.norm(np.diff(tips, axis=0), axis=-1).mean(axis=1) * fps
+    return {"max_rotation_step_deg": round(float(step.max()), 4), "sparc": round(sparc(speed, fps), 4)}
+
+
 # --- the naive baseline -------------------------------------------------------------------------
 def naive(asset, pkg, rig):
     """Nearest observed pose at each key frame + linear interpolation; angles copied to the rig."""
@@ -248,6 +270,7 @@ def main(argv=None):
             ho = held_out_asset(cap, work / f"{obj}_held_out.glb")
             row["hoconv"].update(reproduction(ho, cap, pkg, baseline=False))
             row["baseline"].update(reproduction(ho, cap, pkg, baseline=True))
+            row["demonstration"] = demonstrated(cap)
         results["examples"][name] = row
         outs.append((name, out))
         print(f"{name}: done", file=sys.stderr, flush=True)
@@ -284,15 +307,18 @@ def main(argv=None):
             ("slip_mm", "slip mm"), ("max_rotation_step_deg", "step deg"), ("sparc", "SPARC"),
             ("reproduction_mm", "repro mm")]
     print(f"{'example':<14}{'who':<9}" + "".join(f"{h:>11}" for _, h in figs) + f"{'valid':>8}{'three':>7}")
+    # (demonstration: the held-out demonstration's own ground truth, a real hand's steps and SPARC)
     for name, row in results["examples"].items():
-        for who in ("hoconv", "baseline"):
+        for who in ("hoconv", "baseline", "demonstration"):
+            if who not in row:
+                continue
             m = row[who]
             vals = "".join(f"{m[k]:>11.3f}" if isinstance(m.get(k), (int, float)) else f"{'-':>11}" for k, _ in figs)
             extra = ""
             if who == "hoconv" and "validator" in row:
                 extra = f"{row['validator']['errors']}/{row['validator']['warnings']:>3}".rjust(8) + \
                         f"{'ok' if row['three']['ok'] and row['three']['skinned_meshes'] else 'FAIL':>7}"
-            print(f"{name:<14}{who:<9}{vals}{extra}")
+            print(f"{name:<14}{who[:8]:<9}{vals}{extra}")
     sp = results["speed"]
     print(f"phone: {sp['phone_cli_wall_s']} s wall (CLI, start-up included); scaling: " +
           ", ".join(f"{k} {v['frames']} frames {v['wall_s']} s" for k, v in sp["scaling"].items()))

@@ -5,7 +5,7 @@ items dealt out in shares, one per worker (in turn, or by an estimated cost per 
 share in this process, the others in forked child processes (Linux), their results pickled back
 through pipes. Every item is computed
 by the same code on the same inputs wherever it runs, so the result does not depend on the number
-of workers (byte-identical outputs on any machine). The work runs in this process alone when
+of workers (byte-identical outputs with one worker or many). The work runs in this process alone when
 
 * ``HOCONV_JOBS`` is 1 (``HOCONV_JOBS=N`` sets the number of workers; default: the cores this
   process may run on),
@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import os
 import pickle
+import signal
 import sys
 import threading
+import warnings
 
 _IN_WORKER = False
 _BUSY = False          # this process is computing its own share of a map_blocks call
@@ -62,6 +64,38 @@ def _read_all(fd: int) -> bytes:
     return b"".join(chunks)
 
 
+_HEADER = 8                              # the byte length of a worker's result, before it
+
+
+def _flush() -> None:
+    for f in (sys.stdout, sys.stderr):   # (buffered output would be written twice)
+        try:
+            if f is not None:
+                f.flush()
+        except (OSError, ValueError):
+            pass
+
+
+def _worker(wfd: int, fn, items, share, mask) -> None:
+    """In the forked child: compute the share, write its pickled results (length first), leave
+    at once without unwinding into the caller (``os._exit``; nothing flushed, no atexit)."""
+    global _IN_WORKER
+    code = 1
+    try:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)     # Ctrl-C ends a worker, whatever it runs
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)
+        _IN_WORKER = True
+        data = pickle.dumps([fn(items[i]) for i in share], protocol=pickle.HIGHEST_PROTOCOL)
+        view = memoryview(len(data).to_bytes(_HEADER, "little") + data)
+        while view:
+            view = view[os.write(wfd, view):]
+        code = 0
+    except BaseException:  # noqa: BLE001 - the parent sees a short result and computes the share
+        pass
+    finally:
+        os._exit(code)
+
+
 def _shares(n_items: int, n: int, cost) -> list[list[int]]:
     """Item indices per worker: in turn (item i to worker i mod n: neighbouring items often cost
     alike), or with ``cost`` the costliest first, each to the least loaded worker so far."""
@@ -90,43 +124,51 @@ def map_blocks(fn, items, workers: int | None = None, cost=None) -> list:
     n = len(shares)
     if n <= 1:
         return [fn(x) for x in items]
-    sys.stdout.flush()
-    sys.stderr.flush()
-    children = []                       # (pid, read end, share index)
+    _flush()
+    children = []                       # (pid, read end, share index): not yet reaped
+    out = [None] * n
     try:
         for r in range(1, n):
-            rfd, wfd = os.pipe()
-            pid = os.fork()
-            if pid == 0:                # the worker: compute its share, send it, leave at once
-                code = 1
-                try:
-                    global _IN_WORKER
-                    _IN_WORKER = True
+            # no Ctrl-C between the fork and the bookkeeping (nor in the child before it has left
+            # the caller's frames): blocked around the fork, the child then resets its handler
+            old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+            pid, rfd, wfd = -1, -1, -1
+            try:
+                rfd, wfd = os.pipe()
+                with warnings.catch_warnings():
+                    # (Python >= 3.12 warns on fork with native threads, e.g. BLAS or open3d
+                    # pools, idle here; HOCONV_JOBS=1 avoids the fork altogether)
+                    warnings.simplefilter("ignore", DeprecationWarning)
+                    pid = os.fork()
+                if pid == 0:
                     os.close(rfd)
-                    data = pickle.dumps([fn(items[i]) for i in shares[r]], protocol=pickle.HIGHEST_PROTOCOL)
-                    view = memoryview(data)
-                    while view:
-                        view = view[os.write(wfd, view):]
-                    code = 0
-                except BaseException:  # noqa: BLE001 - reported by the exit status; redone by the parent
-                    pass
-                finally:
-                    os._exit(code)
-            os.close(wfd)
-            children.append((pid, rfd, r))
-        out = [None] * n
+                    _worker(wfd, fn, items, shares[r], old)     # never returns
+                children.append((pid, rfd, r))
+            except OSError:             # no more processes or pipes: this process does the rest
+                if rfd >= 0:
+                    os.close(rfd)
+                break
+            finally:
+                if pid != 0:
+                    if wfd >= 0:
+                        os.close(wfd)
+                    signal.pthread_sigmask(signal.SIG_SETMASK, old)
         _BUSY = True
         try:
             out[0] = [fn(items[i]) for i in shares[0]]
         finally:
             _BUSY = False
-        for pid, rfd, r in children:
+        while children:
+            pid, rfd, r = children[0]
             data = _read_all(rfd)
             os.close(rfd)
-            _, status = os.waitpid(pid, 0)
-            ok = os.WIFEXITED(status) and os.WEXITSTATUS(status) == 0
-            out[r] = pickle.loads(data) if ok else None
-        children = []
+            try:
+                os.waitpid(pid, 0)
+            except ChildProcessError:   # (a host that ignores SIGCHLD reaps its children itself)
+                pass
+            children.pop(0)
+            size = int.from_bytes(data[:_HEADER], "little") if len(data) >= _HEADER else -1
+            out[r] = pickle.loads(data[_HEADER:]) if size == len(data) - _HEADER else None
         for r in range(1, n):
             if out[r] is None:          # the worker failed: this process computes (and raises)
                 out[r] = [fn(items[i]) for i in shares[r]]
@@ -138,7 +180,7 @@ def map_blocks(fn, items, workers: int | None = None, cost=None) -> list:
     finally:
         for pid, rfd, _r in children:   # interrupted: no worker outlives the call
             try:
-                os.kill(pid, 9)
+                os.kill(pid, signal.SIGKILL)
                 os.waitpid(pid, 0)
             except OSError:
                 pass

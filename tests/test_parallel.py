@@ -87,6 +87,56 @@ def test_a_failing_worker_raises_here_with_the_error():
 
 
 @linux
+def test_a_worker_killed_by_a_signal_is_redone_here():
+    def die_in_worker(x):
+        if parallel.in_worker():
+            os.kill(os.getpid(), 9)
+        return x + 100
+
+    assert parallel.map_blocks(die_in_worker, range(5), workers=3) == [100, 101, 102, 103, 104]
+
+
+@linux
+def test_works_when_the_host_ignores_sigchld_or_has_no_stdout(monkeypatch):
+    import signal
+
+    old = signal.signal(signal.SIGCHLD, signal.SIG_IGN)   # children reaped by the kernel: ECHILD
+    try:
+        assert parallel.map_blocks(_square, range(6), workers=3) == [x * x for x in range(6)]
+    finally:
+        signal.signal(signal.SIGCHLD, old)
+    monkeypatch.setattr(sys, "stdout", None)
+    assert parallel.map_blocks(_square, range(4), workers=2) == [0, 1, 4, 9]
+
+
+@linux
+def test_no_worker_is_left_behind():
+    import glob
+
+    def fds():
+        return len(glob.glob(f"/proc/{os.getpid()}/fd/*"))
+
+    def children():
+        me = str(os.getpid())
+        out = set()
+        for st in glob.glob("/proc/[0-9]*/stat"):
+            try:
+                f = open(st).read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if f[1] == me:
+                out.add(st)
+        return out
+
+    before, kids = fds(), children()
+    for _ in range(5):
+        parallel.map_blocks(_square, range(8), workers=4)
+    with pytest.raises(ZeroDivisionError):
+        parallel.map_blocks(lambda x: 1 // (x - 6), range(8), workers=4)
+    assert fds() == before and children() == kids    # no open pipe, no child process (nor zombie)
+
+
+@linux
 def test_large_results_come_back_whole():
     out = parallel.map_blocks(lambda k: np.full(300_000, float(k)), range(3), workers=3)
     assert [float(a[-1]) for a in out] == [0.0, 1.0, 2.0] and all(len(a) == 300_000 for a in out)
@@ -110,6 +160,7 @@ def test_penetration_is_the_same_on_one_or_several_workers(monkeypatch):
         monkeypatch.setenv("HOCONV_JOBS", jobs)
         pen = Penetration(rig, sdf)
         got[jobs] = (pen.of_poses(P, np.eye(3), tf), pen.per_frame(geo.joint_world(rig, P, np.eye(3)), tf))
+    assert np.array_equal(got["1"][1], got["1"][0])     # poses in, or their joint transforms
     for jobs in ("2", "3"):
         assert np.array_equal(got[jobs][0], got["1"][0]) and np.array_equal(got[jobs][1], got["1"][0])
     d = got["1"][0]

@@ -44,6 +44,15 @@ def test_convert_is_byte_identical(converted, tmp_path):
     assert again.read_bytes() == out.read_bytes()
 
 
+def test_convert_is_the_same_on_one_or_several_cores(converted, tmp_path, monkeypatch):
+    d, src, out, rep = converted
+    for jobs in ("1", "3"):
+        monkeypatch.setenv("HOCONV_JOBS", jobs)
+        again = tmp_path / f"jobs{jobs}.glb"
+        assert main([str(src), str(again), "--package", str(PACKAGE), "-q"]) == 0
+        assert again.read_bytes() == out.read_bytes(), f"HOCONV_JOBS={jobs}"
+
+
 @pytest.mark.node
 def test_output_validates_and_plays_in_three(converted):
     from clients import three_load, validate

@@ -623,7 +623,9 @@ def palm_push(rig: HandRig, pose, ref, sdf: ObjectSDF, part_tf, clearance: float
     back = wrist_matrix(pose, ref)[:3, 1]
     # a vertex's distance changes by at most |s - s0| when the hand moves by s - s0 (unit
     # direction): one whose last distance (or the +0.01 cap, itself a lower bound) minus that is
-    # above the clearance cannot be in the way at s, and is not queried again (the same answers)
+    # above the clearance cannot be in the way at s, and is not queried again (the same answers,
+    # as long as the inside test is right: a point open3d's ray parity put on the wrong side
+    # would make its distance jump)
     bound = np.full(len(v), -np.inf)
     at = np.zeros(len(v))
 

@@ -55,7 +55,9 @@ def in_segment(seg, times) -> np.ndarray:
 
 def clear_intervals(state: SynthState, poses, bounds, keep_steps: bool = False) -> np.ndarray:
     """:func:`geometry.clear_interval` on each ``(lo, hi, open_start, open_end)`` frame interval;
-    on the output rig only (a hand with a skin and an object with meshes)."""
+    on the output rig only (a hand with a skin and an object with meshes). Intervals that share
+    no frame but an end (a key frame, which clearing leaves as it is) are independent and are
+    spread over the cores; overlapping ones are cleared one after the other, in order."""
     from hoconv.parallel import map_blocks
 
     from . import geometry as geo
@@ -78,9 +80,15 @@ def clear_intervals(state: SynthState, poses, bounds, keep_steps: bool = False) 
         return out[a:b + 1]
 
     # each interval reads and changes only its own frames (its end frames, key poses, unchanged):
-    # the intervals are independent, spread over the cores (the longest first)
-    for (a, b, _o0, _o1), part in zip(bounds, map_blocks(one, bounds, cost=[b - a for a, b, _, _ in bounds])):
-        poses[a:b + 1] = part
+    # disjoint intervals are independent, spread over the cores (the longest first)
+    spans = sorted((a, b) for a, b, _o0, _o1 in bounds)
+    if all(b0 <= a1 for (_a0, b0), (a1, _b1) in zip(spans[:-1], spans[1:])):
+        parts = map_blocks(one, bounds, cost=[b - a for a, b, _, _ in bounds])
+        for (a, b, _o0, _o1), part in zip(bounds, parts):
+            poses[a:b + 1] = part
+    else:
+        for bound in bounds:
+            poses[bound[0]:bound[1] + 1] = one(bound)
     return poses
 
 

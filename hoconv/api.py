@@ -158,10 +158,14 @@ def convert(src, dst, **options) -> dict:
     Options: ``rig`` (name or file, default ``adult_right``), ``hand`` (``left``/``right``),
     ``package`` (file), ``packages`` (folders), ``contacts`` (JSON file or list), ``passes``
     (names, comma string or list), ``alpha`` (equation (3), default 10), ``object`` (node name),
-    ``report`` (JSON file), ``allow_unreachable``, ``in_place``, ``fps`` (default 30) and any pass
+    ``report`` (JSON file), ``allow_unreachable``, ``in_place``, ``fps`` (default 30), ``jobs``
+    (processes to use, default every core; the output is the same for any number) and any pass
     option. Returns the report: package, passes, quality figures, per-step timings."""
+    from . import parallel
+
     plugin = _synthesis()
-    return plugin.convert(src, dst, **options)
+    with parallel.using(options.pop("jobs", None)):
+        return plugin.convert(src, dst, **options)
 
 
 def _synthesis():

@@ -11,7 +11,7 @@ import sys
 import traceback
 
 from . import __version__, api
-from .errors import HoconvError
+from .errors import HoconvError, UsageError
 from .progress import QUIET
 
 COMMANDS = ("convert", "demo", "copy", "inspect", "plugins", "rigs", "rig", "preview", "simulate")
@@ -56,6 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--alpha", type=float, default=None, help="blend weight of equation (3) (default 10)")
     c.add_argument("--object", default=None, metavar="NAME", help="the animated object's node")
     c.add_argument("--report", default=None, metavar="FILE.json", help="write the quality figures here")
+    c.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
+                   help="processes to use (default: every core; the output is the same for any N)")
     c.add_argument("--allow-unreachable", action="store_true",
                    help="an unreachable contact is a warning (best pose kept), not an error")
 
@@ -181,11 +183,13 @@ def _fmt_inspect(s: dict) -> str:
 def run(args) -> int:
     cmd = args.command
     if cmd == "convert":
+        if args.jobs is not None and args.jobs < 1:
+            raise UsageError(f"--jobs must be a whole number >= 1, not {args.jobs}")
         timings = {}
         info = api.convert(args.input, args.output, in_place=args.in_place, rig=args.rig, hand=args.hand,
                            package=args.package, packages=args.packages, contacts=args.contacts,
                            passes=args.passes, alpha=args.alpha, object=args.object, report=args.report,
-                           allow_unreachable=args.allow_unreachable, timings=timings)
+                           allow_unreachable=args.allow_unreachable, timings=timings, jobs=args.jobs)
         for w in info.get("warnings", []):
             if not getattr(args, "quiet", False):
                 print(f"hoconv: warning: {w}", file=sys.stderr)

@@ -7,8 +7,8 @@ through pipes. Every item is computed
 by the same code on the same inputs wherever it runs, so the result does not depend on the number
 of workers (byte-identical outputs with one worker or many). The work runs in this process alone when
 
-* ``HOCONV_JOBS`` is 1 (``HOCONV_JOBS=N`` sets the number of workers; default: the cores this
-  process may run on),
+* the number of workers is 1 (``hoconv IN OUT --jobs N``, ``hoconv.convert(..., jobs=N)``,
+  :class:`using`, or ``HOCONV_JOBS=N``; default: the cores this process may run on),
 * the platform has no ``fork`` (macOS's system libraries are not fork-safe, Windows has none),
 * other Python threads are running (forking a threaded process can deadlock in the child),
 * this process is itself a worker, or is working on its own share of a call (no nesting: the
@@ -30,8 +30,33 @@ _IN_WORKER = False
 _BUSY = False          # this process is computing its own share of a map_blocks call
 
 
+_JOBS: list = []       # the innermost :func:`using` setting, if any
+
+
+class using:
+    """``with parallel.using(n):`` -- :func:`map_blocks` uses ``n`` workers inside the block
+    (``None``: the default), whatever ``HOCONV_JOBS`` says."""
+
+    def __init__(self, n: int | None):
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+            from .errors import UsageError
+            raise UsageError(f"jobs must be a whole number >= 1, not {n!r}")
+        self.n = n
+
+    def __enter__(self):
+        _JOBS.append(self.n)
+        return self
+
+    def __exit__(self, *exc):
+        _JOBS.pop()
+        return False
+
+
 def jobs() -> int:
-    """The number of workers :func:`map_blocks` uses (``HOCONV_JOBS``, else the usable cores)."""
+    """The number of workers :func:`map_blocks` uses: a :func:`using` block's, else
+    ``HOCONV_JOBS``, else the usable cores."""
+    if _JOBS and _JOBS[-1] is not None:
+        return _JOBS[-1]
     env = os.environ.get("HOCONV_JOBS", "").strip()
     if env:
         try:

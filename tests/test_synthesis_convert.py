@@ -44,13 +44,20 @@ def test_convert_is_byte_identical(converted, tmp_path):
     assert again.read_bytes() == out.read_bytes()
 
 
-def test_convert_is_the_same_on_one_or_several_cores(converted, tmp_path, monkeypatch):
+def test_convert_is_the_same_on_one_or_several_cores(converted, tmp_path, monkeypatch, capsys):
     d, src, out, rep = converted
-    for jobs in ("1", "3"):
-        monkeypatch.setenv("HOCONV_JOBS", jobs)
-        again = tmp_path / f"jobs{jobs}.glb"
-        assert main([str(src), str(again), "--package", str(PACKAGE), "-q"]) == 0
-        assert again.read_bytes() == out.read_bytes(), f"HOCONV_JOBS={jobs}"
+    one = tmp_path / "jobs1.glb"
+    assert main([str(src), str(one), "--package", str(PACKAGE), "-q", "--jobs", "1"]) == 0
+    assert one.read_bytes() == out.read_bytes()
+    monkeypatch.setenv("HOCONV_JOBS", "3")
+    three = tmp_path / "jobs3.glb"
+    assert main([str(src), str(three), "--package", str(PACKAGE), "-q"]) == 0
+    assert three.read_bytes() == out.read_bytes()
+    capsys.readouterr()
+    bad = tmp_path / "jobs0.glb"
+    assert main([str(src), str(bad), "--package", str(PACKAGE), "-j", "0"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "hoconv: --jobs must be a whole number >= 1, not 0" and not bad.exists()
 
 
 @pytest.mark.node

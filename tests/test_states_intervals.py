@@ -97,6 +97,30 @@ def test_rapid_intervals_are_exact_on_ramps_without_smoothing():
     assert runs == [(30, 40), (70, 75)]
 
 
+def test_two_movements_one_after_the_other_are_two_intervals():
+    # two presses one right after the other (the speed dips to a third of the peaks between them,
+    # never below the run's edge level): two intervals, cut at the dip
+    T = 90
+    t = np.arange(T, dtype=float)
+    x = 0.6 * _minjerk((t - 20) / 12) + 0.6 * _minjerk((t - 31) / 12)
+    runs, v = intervals.rapid_intervals(x, smooth=1.5)
+    assert runs == [(20, 31), (32, 43)]
+    assert v[31] == v[25:38].min() and v[31] < 0.5 * v.max()    # the first ends at the dip
+    # without the split: one run over both
+    one, _ = intervals.rapid_intervals(x, smooth=1.5, valley=0)
+    assert one == [(20, 43)]
+    # a shallow dip (a move that only slows down) is one movement
+    y = 0.6 * _minjerk((t - 20) / 12) + 0.45 * _minjerk((t - 27) / 12)
+    assert len(intervals.rapid_intervals(y, smooth=1.5)[0]) == 1
+
+
+def test_split_at_valleys_deepest_first_and_no_short_piece():
+    v = np.array([0, 1, 3, 5, 3, 1, 0.5, 1, 4, 6, 4, 1, 0.8, 3, 0.9, 0], float)
+    assert intervals.split_at_valleys(v, 1, 14) == [(1, 6), (7, 14)]   # 0.8 sits in a 3-frame tail
+    assert intervals.split_at_valleys(v, 1, 14, min_len=2) == [(1, 6), (7, 12), (13, 14)]
+    assert intervals.split_at_valleys(v, 1, 14, valley=0.05) == [(1, 14)]
+
+
 def test_transition_intervals_known_offsets():
     T = 160
     t = np.arange(T, dtype=float)

@@ -11,7 +11,10 @@ ground truth (:func:`transition_intervals`):
 * intervals of rapid change (:func:`rapid_intervals`): runs where the speed exceeds ``RAPID`` x
   its peak over the capture, each widened to where the speed falls below ``EDGE`` x that run's
   own peak (where the motion starts and ends, the key poses "surrounding" the rapid change), runs
-  that then touch or overlap merged;
+  that then touch or overlap merged, and a run split again at every dip of the speed below
+  ``VALLEY`` x the lower of the peaks on either side (two movements one after the other: two
+  presses, a reach and a grip; on tracked data the noise fills the short pause between them,
+  which on clean data keeps them apart), no piece shorter than ``MIN_LEN``;
 * per object transition (midpoint ``m``): the intervals clipped to ``[m - WINDOW, m + WINDOW]``
   and to the halfway points to the neighbouring transitions' midpoints (what is left of at least
   ``MIN_LEN`` frames); start and end in seconds relative to ``m``; key poses: the interval's ends
@@ -32,6 +35,7 @@ SMOOTH = 1.5         # frames, Gaussian sigma before differentiation
 RAPID = 0.2          # a run of rapid change: speed above this fraction of the capture's peak speed
 EDGE = 0.1           # its ends: where the speed falls below this fraction of the run's own peak
 MIN_LEN = 3          # frames
+VALLEY = 0.5         # a run is split where its speed dips below this fraction of the lower neighbouring peak
 WINDOW = 1.5         # s: the hand intervals of a transition start / end at most this far from its midpoint
 REACH_SPEED = 0.03   # m/s: the wrist moving at least this fast in the object's frame ...
 REACH_DISTANCE = 0.03  # m: ... over at least this far is a reach (withdrawal) kept with the replay
@@ -69,7 +73,7 @@ def hand_speed(proj: np.ndarray, smooth: float = SMOOTH) -> np.ndarray:
 
 
 def rapid_intervals(proj: np.ndarray, *, rel: float = RAPID, edge: float = EDGE, smooth: float = SMOOTH,
-                    min_len: int = MIN_LEN):
+                    min_len: int = MIN_LEN, valley: float = VALLEY):
     """([(start, end)] inclusive frame index runs of rapid change, speed (T,)); see the module doc."""
     v = hand_speed(proj, smooth)
     if not len(v) or v.max() <= 1e-12:
@@ -89,7 +93,30 @@ def rapid_intervals(proj: np.ndarray, *, rel: float = RAPID, edge: float = EDGE,
             runs[-1][1] = max(runs[-1][1], int(b))
         else:
             runs.append([int(a), int(b)])
-    return [(a, b) for a, b in runs if b - a + 1 >= min_len], v
+    out = []
+    for a, b in runs:
+        out += split_at_valleys(v, a, b, valley, min_len)
+    return [(a, b) for a, b in out if b - a + 1 >= min_len], v
+
+
+def split_at_valleys(v, a: int, b: int, valley: float = VALLEY, min_len: int = MIN_LEN) -> list[tuple[int, int]]:
+    """The run ``[a, b]`` of speed ``v`` cut at its interior local minima that lie below
+    ``valley`` x the lower of the highest speeds before and after them in the run (the minimum's
+    frame ends the earlier piece), the deepest first, every piece at least ``min_len`` frames."""
+    if valley <= 0 or b - a + 1 < 2 * min_len:
+        return [(a, b)]
+    i = np.arange(a + min_len - 1, b - min_len + 1)        # both pieces >= min_len frames
+    i = i[(v[i] <= v[i - 1]) & (v[i] <= v[i + 1])]
+    if not len(i):
+        return [(a, b)]
+    left = np.maximum.accumulate(v[a:b + 1])[i - a]
+    right = np.maximum.accumulate(v[a:b + 1][::-1])[::-1][i + 1 - a]
+    depth = v[i] / np.maximum(np.minimum(left, right), 1e-300)
+    ok = depth < valley
+    if not ok.any():
+        return [(a, b)]
+    c = int(i[ok][np.argmin(depth[ok])])
+    return split_at_valleys(v, a, c, valley, min_len) + split_at_valleys(v, c + 1, b, valley, min_len)
 
 
 def hand_intervals(proj: np.ndarray, midpoints: list[float], fps: float, *, window: float = WINDOW,

@@ -3,9 +3,9 @@
 :func:`map_blocks` runs a function on each item of a list and returns the results in order, the
 items dealt out in shares, one per worker (in turn, or by an estimated cost per item): the first
 share in this process, the others in forked child processes (Linux), their results pickled back
-through pipes. Every item is computed
-by the same code on the same inputs wherever it runs, so the result does not depend on the number
-of workers (byte-identical outputs with one worker or many). The work runs in this process alone when
+through pipes. Every item is computed by the same code on the same inputs wherever it runs, so
+the result does not depend on the number of workers (byte-identical outputs with one worker or
+many). The work runs in this process alone when
 
 * the number of workers is 1 (``hoconv IN OUT --jobs N``, ``hoconv.convert(..., jobs=N)``,
   :class:`using`, or ``HOCONV_JOBS=N``; default: the cores this process may run on),
@@ -15,7 +15,8 @@ of workers (byte-identical outputs with one worker or many). The work runs in th
   cores are busy), or there is only one item.
 
 A worker that fails (an exception, a signal) is not trusted: its items are computed again in this
-process, so an error surfaces here with its own traceback.
+process, so an error surfaces here with its own traceback. There is no timeout: a worker runs as
+long as its share takes.
 """
 from __future__ import annotations
 

@@ -135,8 +135,8 @@ class Penetration:
         ent_v, ent_j, ent_w = ent_v[keep], ent_j[keep], ent_w[keep]
         Vh = np.concatenate([V, np.ones((len(V), 1))], axis=1)
         ent_a = np.einsum("eij,ej->ei", self.ibind[ent_j], Vh[ent_v]) * ent_w[:, None]  # (E, 4)
-        S = sparse.csr_matrix((ent_a.reshape(-1), (np.repeat(ent_v, 4), (4 * ent_j[:, None] + np.arange(4)).reshape(-1))),
-                              shape=(len(V), 26 * 4))
+        rows, cols = np.repeat(ent_v, 4), (4 * ent_j[:, None] + np.arange(4)).reshape(-1)
+        S = sparse.csr_matrix((ent_a.reshape(-1), (rows, cols)), shape=(len(V), 26 * 4))
         S.sum_duplicates()
         S.sort_indices()
         gj = np.array([g[0] for g in self.groups])

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hoconv import so3
+from hoconv import parallel, so3
 from hoconv.hand import FINGERS, JOINT_INDEX, JOINTS, PARENTS, HandRig, forward_kinematics
 
 TIP_INDEX = np.array([JOINT_INDEX[f"{f}_tip"] for f in FINGERS])
@@ -319,8 +319,6 @@ def query_threads() -> int:
     """Threads of an open3d query: its default (every core) here, one in a worker process of
     :mod:`hoconv.parallel` (the workers already fill the cores). Each point's answer is the same
     either way."""
-    from hoconv import parallel
-
     return 1 if parallel.in_worker() else 0
 
 

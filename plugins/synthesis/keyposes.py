@@ -212,10 +212,8 @@ def cut_at_contacts(placed, poses, start: float, end: float, contact_times) -> t
     lo = max(before) if before else float(placed[0])
     hi = min(after) if after else float(placed[-1])
     keep = (placed > lo + 1e-9) & (placed < hi - 1e-9)
-    ends = np.array([lo, hi])
-    end_poses = np.stack([np.interp(ends, placed, poses[:, d]) for d in range(poses.shape[1])], axis=1)
-    t = np.concatenate([ends[:1], placed[keep], ends[1:]])
-    return t, np.concatenate([end_poses[:1], poses[keep], end_poses[1:]])
+    t = np.concatenate([[lo], placed[keep], [hi]])
+    return t, np.concatenate([_pose_at(placed, poses, lo)[None], poses[keep], _pose_at(placed, poses, hi)[None]])
 
 
 def place_segments(state: SynthState, opts: dict) -> list[Segment]:

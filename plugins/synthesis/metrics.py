@@ -18,6 +18,7 @@ from __future__ import annotations
 import numpy as np
 
 from hoconv import so3
+from hoconv.parallel import map_blocks
 from hoconv.hand import JOINTS
 
 from . import geometry as geo
@@ -83,33 +84,25 @@ class Penetration:
 
         Computed in blocks of :attr:`BLOCK` frames; from 4 blocks on they are spread over the
         machine's cores (:func:`hoconv.parallel.map_blocks`), the result the same either way."""
-        from hoconv.parallel import map_blocks
-
         jw_obj = np.asarray(jw_obj)
-        part_tf = np.asarray(part_tf)
-        T = len(jw_obj)
-        if self.sdf is None or not len(self.sdf) or not T:
-            return np.zeros(T)
-        self.prepare()
-        starts = list(range(0, T, self.BLOCK))
-        run = lambda a: self._block(jw_obj[a:a + self.BLOCK], part_tf[a:a + self.BLOCK])  # noqa: E731
-        parts = map_blocks(run, starts) if len(starts) >= 4 else [run(a) for a in starts]
-        return np.concatenate(parts)
+        return self._blocks(len(jw_obj), part_tf, lambda a, b: jw_obj[a:b])
 
     def of_poses(self, poses, ref, part_tf) -> np.ndarray:
         """:meth:`per_frame` of pose vectors (T, 26) (reference rotation ``ref``): each block's
         joint transforms computed where the block is (in the worker; never all at once)."""
-        from hoconv.parallel import map_blocks
-
         poses = np.asarray(poses, dtype=np.float64).reshape(-1, 26)
-        part_tf = np.asarray(part_tf)
-        T = len(poses)
+        return self._blocks(len(poses), part_tf, lambda a, b: geo.joint_world(self.rig, poses[a:b], ref))
+
+    def _blocks(self, T: int, part_tf, transforms) -> np.ndarray:
+        """:meth:`_block` over frames ``0..T-1`` in blocks of :attr:`BLOCK`, ``transforms(a, b)``
+        giving frames a..b-1's joint transforms."""
         if self.sdf is None or not len(self.sdf) or not T:
             return np.zeros(T)
+        part_tf = np.asarray(part_tf)
         self.prepare()
-        starts = list(range(0, T, self.BLOCK))
         B = self.BLOCK
-        run = lambda a: self._block(geo.joint_world(self.rig, poses[a:a + B], ref), part_tf[a:a + B])  # noqa: E731
+        starts = list(range(0, T, B))
+        run = lambda a: self._block(transforms(a, a + B), part_tf[a:a + B])  # noqa: E731
         parts = map_blocks(run, starts) if len(starts) >= 4 else [run(a) for a in starts]
         return np.concatenate(parts)
 

@@ -310,6 +310,35 @@ def test_a_tracker_jump_in_a_replayed_finger_angle_is_low_passed():
     np.testing.assert_allclose(seg.poses[:, 6:], smooth_replay(slow, 1), atol=1e-12)
 
 
+def test_the_wrist_wander_of_a_holding_hand_is_low_passed_and_a_reach_is_kept():
+    """A hand holding the object (its wrist still in the object's frame) replayed from a tracker
+    with 3 mm of wander, then a 6 cm reach at 0.16 m/s, then holding again: the holds lose most of
+    their wander and stay where they are (the reach is not smeared into them), the reach's
+    middle frames are replayed as observed, the finger angles are not touched."""
+    from hoconv_plugins.synthesis.keyposes import hold_wrist
+    fps = 30.0
+    t = np.arange(90) / fps
+    true = np.zeros((90, 3))
+    true[40:50, 0] = np.linspace(0.0, 0.06, 12)[1:-1]
+    true[50:, 0] = 0.06
+    rng = np.random.default_rng(3)
+    wander = 0.003 * np.sin(2 * np.pi * 1.3 * t + rng.uniform(0, 6, 3)[:, None]).T
+    poses = np.zeros((90, 26))
+    poses[:, :3] = true + wander
+    poses[:, 3:6] = 0.01 * np.sin(2 * np.pi * 1.1 * t)[:, None]
+    poses[:, 6:] = rng.normal(size=(90, 20))
+    out = hold_wrist(t, poses, 1.0, 0.08)
+    np.testing.assert_array_equal(out[:, 6:], poses[:, 6:])
+    np.testing.assert_array_equal(out[43:47, :6], poses[43:47, :6])       # the reach, as observed
+    for a, b in ((0, 30), (62, 90)):                                      # the holds
+        before = np.abs(poses[a:b, :3] - true[a:b]).max()
+        after = np.abs(out[a:b, :3] - true[a:b]).max()
+        assert after < 0.5 * before and after < 0.0015
+        assert np.abs(out[a:b, 3:6]).max() < 0.5 * np.abs(poses[a:b, 3:6]).max()
+    assert np.abs(np.diff(out[:, :3], axis=0)).max() <= np.abs(np.diff(poses[:, :3], axis=0)).max() + 1e-12
+    np.testing.assert_array_equal(hold_wrist(t, poses, 0.0, 0.08), poses)
+
+
 def test_a_contact_inside_a_replay_starts_from_it_only_if_the_replay_does_that_contact(rig):
     """The replayed transition's pose is the first seed of a contact it is making (its tip near
     the target); a replay doing something else there (reaching for another part) is no seed: the

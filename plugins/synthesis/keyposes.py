@@ -47,6 +47,10 @@ Options (defaults): ``tip_tolerance`` 0.001 m, ``clearance`` 0.0002 m, ``min_str
 ``max_stretch`` 4.0, ``allow_unreachable`` False, ``max_wrist_move`` 0.06 m, ``smooth_replay`` 1
 (passes of a [1, 2, 1] / 4 filter over the observed transition: tracking jitter is not replayed;
 up to 4 more while a finger angle turns faster than ``max_replay_rate`` 5 rad/s),
+``hold_smooth`` 1.0 s and ``hold_speed`` 0.08 m/s (:func:`hold_wrist`: while the observed wrist
+moves slower than that in the object's frame the hand is holding it, and the tracker's wander of
+the wrist, up to 7 mm on the bundled captures where the true wrist moves 2 mm, is low-passed over
+that many seconds; reaches are replayed as observed),
 ``max_replay_turn`` 15 rad/s and ``max_replay_speed`` 2 m/s: an observed transition whose wrist
 turns or moves faster than that in the object's frame (a hand does not; the object's pose was
 mis-registered, e.g. a cup's yaw spinning in the fit) is not replayed (a warning; the hand holds
@@ -67,7 +71,8 @@ from .state import Key, Segment, SynthState, replace
 
 DEFAULTS = {"tip_tolerance": 0.001, "clearance": 0.0002, "min_stretch": 0.25, "max_stretch": 4.0,
             "allow_unreachable": False, "max_wrist_move": 0.06, "smooth_replay": 1,
-            "max_replay_turn": 15.0, "max_replay_speed": 2.0, "max_replay_rate": 5.0, "segment_seed_reach": 0.03}
+            "max_replay_turn": 15.0, "max_replay_speed": 2.0, "max_replay_rate": 5.0, "segment_seed_reach": 0.03,
+            "hold_smooth": 1.0, "hold_speed": 0.08}
 
 
 #: the contact solve's skin stage: steps, and prior weights towards the previous step (module doc)
@@ -171,6 +176,40 @@ def smooth_replay(poses, passes: int) -> np.ndarray:
     return out
 
 
+def hold_wrist(times, poses, sigma: float, speed: float, ramp: float = 0.1) -> np.ndarray:
+    """Observed poses (M, 26) at ``times`` (M,) with the wrist's tracking wander removed where the
+    hand holds the object: while the wrist (pose[:3], the object's frame) moves slower than
+    ``speed`` (m/s, Gaussian-smoothed over 1.5 frames, two frames' margin around faster ones) it
+    is rigid in the object's frame in truth, so its 6 components are low-passed there (Gaussian,
+    ``sigma`` seconds, within each such run only: a reach between two holds is not smeared into
+    them); elsewhere (a reach, a withdrawal) the observed wrist is kept, with ``ramp`` seconds of
+    blending between the two. The finger angles are not touched. ``sigma`` 0 keeps the poses."""
+    out = np.array(poses, dtype=np.float64)
+    times = np.asarray(times, dtype=np.float64)
+    if sigma <= 0 or len(out) < 4:
+        return out
+    from scipy import ndimage
+
+    dt = float(np.median(np.diff(times)))
+    if not dt > 0:
+        return out
+    P = ndimage.gaussian_filter1d(out[:, :3], 1.5, axis=0, mode="nearest")
+    v = np.linalg.norm(np.gradient(P, times, axis=0), axis=1)
+    hold = ~ndimage.binary_dilation(v > speed, iterations=2)
+    if not hold.any():
+        return out
+    low = out[:, :6].copy()
+    d = np.diff(np.r_[0, hold.astype(np.int8), 0])
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        if b - a >= 2:
+            low[a:b] = ndimage.gaussian_filter1d(out[a:b, :6], sigma / dt, axis=0, mode="nearest")
+    # (a moving average of the hold mask: a linear ramp, exactly 0 farther than ``ramp`` from a hold)
+    r = int(round(ramp / dt))
+    w = ndimage.uniform_filter1d(hold.astype(np.float64), 2 * r + 1, mode="nearest") if r > 0 else hold * 1.0
+    out[:, :6] = w[:, None] * low + (1.0 - w[:, None]) * out[:, :6]
+    return out
+
+
 def as_group(contact) -> tuple:
     """A contact or a group of them (list / tuple) as a tuple."""
     return tuple(contact) if isinstance(contact, (list, tuple)) else (contact,)
@@ -262,6 +301,7 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
             if not len(rate) or rate.max() <= opts["max_replay_rate"]:
                 break
             poses = smooth_replay(poses, 1)
+        poses = hold_wrist(rel[sel], poses, float(opts["hold_smooth"]), float(opts["hold_speed"]))
         inside = (placed >= t0 - 1e-9) & (placed <= t1 + 1e-9)
         if inside.sum() < 2:
             warnings.append(f"transition {tr.src} -> {tr.dst} at {tr.midpoint:.2f} s: its hand interval lies outside the animation")

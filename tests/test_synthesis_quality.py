@@ -137,6 +137,27 @@ def test_distance_gradient_matches_finite_differences():
     np.testing.assert_allclose(g, fd, atol=2e-2)
 
 
+def test_a_distance_asked_again_is_the_same_and_any_change_is_asked_anew():
+    """``sd`` remembers its last answer: the same points, part pose and margin give it again (a
+    copy: changing it changes nothing), a moved point, part or another margin is queried."""
+    import trimesh
+    box = trimesh.creation.box(extents=(0.1, 0.02, 0.06))
+    sdf = geo.ObjectSDF([("box", np.asarray(box.vertices), np.asarray(box.faces))])
+    pts = np.array([[0.0, 0.013, 0.0], [0.02, -0.004, 0.01], [0.07, 0.02, 0.0]])
+    tf = np.eye(4)[None]
+    first = sdf.sd(pts, tf, margin=0.05)
+    np.testing.assert_allclose(first, [0.003, -0.006, np.hypot(0.02, 0.01)], atol=1e-9)
+    again = sdf.sd(pts.copy(), tf.copy(), margin=0.05)
+    np.testing.assert_array_equal(again, first)
+    again[:] = 7.0
+    np.testing.assert_array_equal(sdf.sd(pts, tf, margin=0.05), first)
+    moved = tf.copy()
+    moved[0, 1, 3] = 0.001                      # the part 1 mm up
+    np.testing.assert_allclose(sdf.sd(pts, moved, margin=0.05), [0.002, -0.005, np.hypot(0.02, 0.009)], atol=1e-9)
+    np.testing.assert_allclose(sdf.sd(pts + [0, 0.001, 0], tf, margin=0.05)[0], 0.004, atol=1e-9)
+    assert sdf.sd(pts, tf, margin=0.01)[2] == 0.01          # beyond the margin: +margin
+
+
 def test_clearing_a_frozen_hand_that_a_part_moves_into_has_no_pop(rig):
     """A (thick) box rises into a frozen hand between two key frames and goes back: the dense
     track is cleared (much less depth) and the key frames and the steps next to them are left

@@ -425,8 +425,17 @@ class ObjectSDF:
 
     def sd(self, points, part_tf, margin: float | None = None) -> np.ndarray:
         """(N,) signed distance of object-frame points; with ``margin`` points farther than that
-        outside every part's bounding box get +margin (not computed)."""
-        return self.sd_grad(points, part_tf, margin, with_grad=False)[0]
+        outside every part's bounding box get +margin (not computed). The last call's answer is
+        kept: the same points asked again (a pose solve ends where the next one starts, both
+        measuring the whole skin there) are not queried twice."""
+        pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+        key = (pts.tobytes(), np.ascontiguousarray(part_tf, dtype=np.float64).tobytes(), margin)
+        last = getattr(self, "_last_sd", None)
+        if last is not None and last[0] == key:
+            return last[1].copy()
+        out = self.sd_grad(pts, part_tf, margin, with_grad=False)[0]
+        self._last_sd = (key, out.copy())
+        return out
 
     def sd_grad(self, points, part_tf, margin: float | None = 0.02, with_grad: bool = True) \
             -> tuple[np.ndarray, np.ndarray | None]:
@@ -583,7 +592,8 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
     info = {"tip_error": float(np.max(np.linalg.norm(jw[tj, :3, 3] - tt, axis=1))) if len(tj) else 0.0,
             "penetration": 0.0, "cost": cost}
     if sdf is not None and surface is not None:
-        d = sdf.sd(surface.points(jw[None]).reshape(-1, 3), part_tf, margin=0.02) - surface.radius
+        # (the margin of the next solve's first query, which starts here: answered from memory)
+        d = sdf.sd(surface.points(jw[None]).reshape(-1, 3), part_tf, margin=max(near + 0.01, 0.02)) - surface.radius
         info["penetration"] = float(max(0.0, np.max(-d[keep_all]) if keep_all.any() else 0.0))
     return x, info
 

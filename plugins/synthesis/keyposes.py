@@ -188,26 +188,38 @@ def hold_wrist(times, poses, sigma: float, speed: float, ramp: float = 0.1) -> n
     times = np.asarray(times, dtype=np.float64)
     if sigma <= 0 or len(out) < 4:
         return out
-    from scipy import ndimage
-
     dt = float(np.median(np.diff(times)))
     if not dt > 0:
         return out
-    P = ndimage.gaussian_filter1d(out[:, :3], 1.5, axis=0, mode="nearest")
+    P = _gaussian(out[:, :3], 1.5)
     v = np.linalg.norm(np.gradient(P, times, axis=0), axis=1)
-    hold = ~ndimage.binary_dilation(v > speed, iterations=2)
+    hold = np.convolve((v > speed).astype(np.float64), np.ones(5), mode="same") == 0   # 2 frames' margin
     if not hold.any():
         return out
     low = out[:, :6].copy()
     d = np.diff(np.r_[0, hold.astype(np.int8), 0])
     for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
         if b - a >= 2:
-            low[a:b] = ndimage.gaussian_filter1d(out[a:b, :6], sigma / dt, axis=0, mode="nearest")
+            low[a:b] = _gaussian(out[a:b, :6], sigma / dt)
     # (a moving average of the hold mask: a linear ramp, exactly 0 farther than ``ramp`` from a hold)
     r = int(round(ramp / dt))
-    w = ndimage.uniform_filter1d(hold.astype(np.float64), 2 * r + 1, mode="nearest") if r > 0 else hold * 1.0
+    h = np.pad(hold.astype(np.float64), r, mode="edge")
+    w = np.convolve(h, np.full(2 * r + 1, 1.0 / (2 * r + 1)), mode="valid") if r > 0 else hold * 1.0
     out[:, :6] = w[:, None] * low + (1.0 - w[:, None]) * out[:, :6]
     return out
+
+
+def _gaussian(x, sigma: float) -> np.ndarray:
+    """(T, D) ``x`` Gaussian-filtered along time (sigma in rows, 4 sigma wide, ends repeated):
+    numpy only (scipy.ndimage's import alone costs 0.2 s of a conversion's start)."""
+    x = np.asarray(x, dtype=np.float64)
+    r = int(4.0 * sigma + 0.5)
+    if r < 1 or len(x) < 2:
+        return x.copy()
+    k = np.exp(-0.5 * (np.arange(-r, r + 1) / sigma) ** 2)
+    k /= k.sum()
+    xp = np.pad(x, ((r, r), (0, 0)), mode="edge")
+    return np.lib.stride_tricks.sliding_window_view(xp, 2 * r + 1, axis=0) @ k
 
 
 def as_group(contact) -> tuple:

@@ -184,96 +184,131 @@ def retarget(**options):
     def retarget_pass(state: SynthState) -> SynthState:
         if state.space == "rig":
             return state
+        from hoconv.parallel import map_blocks
         from hoconv_plugins.rigs.mirror import mirror_rig
 
         out_rig = state.rig
         work = mirror_rig(out_rig) if out_rig.side == "left" else out_rig
         src = state.hand
-        # every pose, batched
-        blocks = [np.stack([k.pose for k in state.keys])] if state.keys else []
-        blocks += [g.poses for g in state.segments] + [np.stack([g.theta1 for g in state.segments])] \
-            if state.segments else []
-        allp = np.concatenate(blocks) if blocks else np.zeros((0, 26))
-        res = retarget_poses(allp, src, work, state.ref, opts["gn_iterations"])
+        plane = None
         if out_rig.side == "left":
-            plane = mirror_plane(state, allp)
-            res = mirror_poses(res, state.ref, plane)
-        n = 0
-        keys = []
-        for k in state.keys:
-            keys.append(replace(k, pose=res[n]))
-            n += 1
+            allp = [np.stack([k.pose for k in state.keys])] if state.keys else []
+            allp += [g.poses for g in state.segments] + [np.stack([g.theta1 for g in state.segments])] \
+                if state.segments else []
+            plane = mirror_plane(state, np.concatenate(allp) if allp else np.zeros((0, 26)))
+
+        def convert(poses):
+            res = retarget_poses(poses, src, work, state.ref, opts["gn_iterations"])
+            return res if plane is None else mirror_poses(res, state.ref, plane)
+
+        new = replace(state, hand=out_rig, space="rig")
+        keys = list(state.keys)
+        contacts = [i for i, k in enumerate(keys) if k.kind == "contact"]
+        others = [i for i, k in enumerate(keys) if k.kind != "contact"]
+
+        # two independent parts, run side by side: the contact key poses (converted, then solved
+        # again on the rig one after the other: each press may start from the one before) and
+        # everything else (the other key poses, converted and kept out of the object, and the
+        # replays)
+        def contact_part():
+            res = convert(np.stack([keys[i].pose for i in contacts])) if contacts else np.zeros((0, 26))
+            return _refine_contacts(new, [(i, res[n]) for n, i in enumerate(contacts)], opts)
+
+        def other_part():
+            blocks = [np.stack([keys[i].pose for i in others])] if others else []
+            blocks += [g.poses for g in state.segments] + [np.stack([g.theta1 for g in state.segments])] \
+                if state.segments else []
+            res = convert(np.concatenate(blocks)) if blocks else np.zeros((0, 26))
+            poses = _refine_others(new, [(i, res[n]) for n, i in enumerate(others)], opts)
+            n = len(others)
+            segs = []
+            # (the tip-keeping fit amplifies a replay's frame-to-frame changes where a finger is
+            # near straight: the cup's thumb 7.9 -> 13.8 degrees a frame; low-passed once more)
+            for g in state.segments:
+                p = np.array(res[n:n + len(g.poses)])
+                p[:, 6:] = smooth_replay(p[:, 6:], int(opts["smooth_retargeted"]))
+                segs.append(p)
+                n += len(g.poses)
+            return poses, segs, res[n:n + len(state.segments)], res[:len(others)]
+
+        (cposes, cinfo, warnings), (oposes, seg_poses, theta1, oconv) = map_blocks(
+            lambda part: part(), [contact_part, other_part])
+        conv = {}
+        for (i, x), info in zip(cposes, cinfo):
+            keys[i] = replace(keys[i], pose=x, info={**keys[i].info, **info})
+        for n, (i, x) in enumerate(oposes):
+            keys[i] = replace(keys[i], pose=x)
+            conv[(keys[i].kind, round(keys[i].time, 9))] = keys[i].pose - oconv[n]
         segs = []
-        # (the tip-keeping fit amplifies a replay's frame-to-frame changes where a finger is near
-        # straight: the cup's thumb 7.9 -> 13.8 degrees a frame; low-passed once more)
-        passes = int(opts["smooth_retargeted"])
-        for g in state.segments:
-            p = np.array(res[n:n + len(g.poses)])
-            p[:, 6:] = smooth_replay(p[:, 6:], passes)
-            segs.append(replace(g, poses=p))
-            n += len(g.poses)
-        segs = [replace(g, theta1=res[n + i]) for i, g in enumerate(segs)]
-        new = replace(state, keys=tuple(keys), segments=tuple(segs), hand=out_rig, space="rig")
-        return _refine(new, opts)
+        for g, p, t1 in zip(state.segments, seg_poses, theta1):
+            # a segment's replay gets the corrections of its end keys, blended linearly
+            d0 = conv.get(("transition_start", round(g.start, 9)), np.zeros(26))
+            d1 = conv.get(("transition_end", round(g.end, 9)), np.zeros(26))
+            u = (g.times - g.start) / max(g.end - g.start, 1e-9)
+            end_key = next((kk for kk in keys if kk.kind == "transition_end" and abs(kk.time - g.end) < 1e-9), None)
+            segs.append(replace(g, poses=p + (1 - u)[:, None] * d0 + u[:, None] * d1,
+                                theta1=end_key.pose if end_key is not None else t1 + d1))
+        return replace(new, keys=tuple(keys), segments=tuple(segs), warnings=tuple(state.warnings) + tuple(warnings))
 
     retarget_pass.__name__ = "retarget"
     return retarget_pass
 
 
-def _refine(state: SynthState, opts) -> SynthState:
-    """Contacts solved again on the rig; other key poses pushed out of the object."""
+def _refine_others(state: SynthState, items, opts) -> list:
+    """The key poses other than contacts (``items`` [(key index, converted pose)]) kept out of the
+    object: the palm pushed back along the back of the hand, then (the first ``max_depenetrate``
+    of them) the fingers."""
+    sdf = state.options.get("_sdf")
+    rig = state.hand
+    track = state.track
+    out = []
+    for n, (i, x) in enumerate(items):
+        if opts["depenetrate"] and sdf is not None:
+            f = track.frame_at(state.keys[i].time)
+            x, _push = geo.palm_push(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"])
+            if n < opts["max_depenetrate"]:
+                x = geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"])
+        out.append((i, x))
+    return out
+
+
+def _refine_contacts(state: SynthState, items, opts):
+    """The contact key poses (``items`` [(key index, converted pose)], in time order) solved again
+    on the rig; (poses [(key index, pose)], info per key, warnings)."""
     sdf = state.options.get("_sdf")
     rig = state.hand
     surface = geo.HandSurface(rig)
     track = state.track
-    warnings = list(state.warnings)
-    keys = list(state.keys)
-    corrections = {}
-    n_dep = 0
+    warnings, poses, infos = [], [], []
     prev = None
-    for i, k in enumerate(keys):
+    for i, x in items:
+        k = state.keys[i]
         f = track.frame_at(k.time)
-        x = k.pose
         if opts["depenetrate"] and sdf is not None:
             x, _push = geo.palm_push(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"])
-        if k.kind == "contact":
-            group = tuple(c for c in track.contacts if abs(c.time - k.time) < 1e-9)
-            fingers = tuple(c.finger for c in group)
-            seeds = [x]
-            if prev is not None and prev[2] == fingers and prev[0].info.get("state") == k.info.get("state"):
-                # the previous contact's solution with the same finger: successive presses stay alike
-                seeds.insert(0, prev[1])
-            # started from either, always pulled towards this key's own (retargeted) pose
-            # (a skeleton without a skin has no surface to keep out of the object: tip and prior only)
-            x, info = solve_contact(state, rig, group, seeds, opts, surface, sdf if len(rig.vertices) else None,
-                                    prior_pose=x)
-            prev = (k, x, fingers)
-            x = geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], keep=fingers)
-            info["wrist_move"] = 0.0  # checked by the keyposes pass
-            if len(group) == 1:
-                check_reach(group[0], info, opts, warnings, state.options.get("_path"))
-            else:   # each finger's own miss (info's tip_error is the group's largest)
-                jw = geo.joint_world(rig, x[None], state.ref)[0]
-                for c in group:
-                    miss = float(np.linalg.norm(jw[JOINT_INDEX[f"{c.finger}_tip"], :3, 3] - c.target_obj))
-                    check_reach(c, {**info, "tip_error": miss}, opts, warnings, state.options.get("_path"))
-            keys[i] = replace(k, pose=x, info={**k.info, "tip_error": info["tip_error"],
-                                                "penetration": info["penetration"]})
-        elif opts["depenetrate"] and sdf is not None and n_dep < opts["max_depenetrate"]:
-            n_dep += 1
-            keys[i] = replace(k, pose=geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"]))
-        else:
-            keys[i] = replace(k, pose=x)
-        corrections[(k.kind, round(k.time, 9))] = keys[i].pose - k.pose
-    segs = []
-    for g in state.segments:
-        d0 = corrections.get(("transition_start", round(g.start, 9)), np.zeros(26))
-        d1 = corrections.get(("transition_end", round(g.end, 9)), np.zeros(26))
-        u = (g.times - g.start) / max(g.end - g.start, 1e-9)
-        end_key = next((kk for kk in keys if kk.kind == "transition_end" and abs(kk.time - g.end) < 1e-9), None)
-        segs.append(replace(g, poses=g.poses + (1 - u)[:, None] * d0 + u[:, None] * d1,
-                            theta1=end_key.pose if end_key is not None else g.theta1 + d1))
-    return replace(state, keys=tuple(keys), segments=tuple(segs), warnings=tuple(warnings))
+        group = tuple(c for c in track.contacts if abs(c.time - k.time) < 1e-9)
+        fingers = tuple(c.finger for c in group)
+        seeds = [x]
+        if prev is not None and prev[2] == fingers and prev[0].info.get("state") == k.info.get("state"):
+            # the previous contact's solution with the same finger: successive presses stay alike
+            seeds.insert(0, prev[1])
+        # started from either, always pulled towards this key's own (retargeted) pose
+        # (a skeleton without a skin has no surface to keep out of the object: tip and prior only)
+        x, info = solve_contact(state, rig, group, seeds, opts, surface, sdf if len(rig.vertices) else None,
+                                prior_pose=x)
+        prev = (k, x, fingers)
+        x = geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], keep=fingers)
+        info["wrist_move"] = 0.0  # checked by the keyposes pass
+        if len(group) == 1:
+            check_reach(group[0], info, opts, warnings, state.options.get("_path"))
+        else:   # each finger's own miss (info's tip_error is the group's largest)
+            jw = geo.joint_world(rig, x[None], state.ref)[0]
+            for c in group:
+                miss = float(np.linalg.norm(jw[JOINT_INDEX[f"{c.finger}_tip"], :3, 3] - c.target_obj))
+                check_reach(c, {**info, "tip_error": miss}, opts, warnings, state.options.get("_path"))
+        poses.append((i, x))
+        infos.append({"tip_error": info["tip_error"], "penetration": info["penetration"]})
+    return poses, infos, warnings
 
 
 retarget.name = "retarget"

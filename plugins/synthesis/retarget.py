@@ -231,8 +231,8 @@ def retarget(**options):
                 n += len(g.poses)
             return poses, segs, res[n:n + len(state.segments)], res[:len(others)]
 
-        (cposes, cinfo, warnings), (oposes, seg_poses, theta1, oconv) = map_blocks(
-            lambda part: part(), [contact_part, other_part])
+        (cposes, cinfo), (oposes, seg_poses, theta1, oconv) = map_blocks(lambda part: part(), [contact_part, other_part])
+        cposes, warnings = _finish_contacts(new, cposes, cinfo, opts)
         conv = {}
         for (i, x), info in zip(cposes, cinfo):
             keys[i] = replace(keys[i], pose=x, info={**keys[i].info, **info})
@@ -274,12 +274,12 @@ def _refine_others(state: SynthState, items, opts) -> list:
 
 def _refine_contacts(state: SynthState, items, opts):
     """The contact key poses (``items`` [(key index, converted pose)], in time order) solved again
-    on the rig; (poses [(key index, pose)], info per key, warnings)."""
+    on the rig, one after the other; (poses [(key index, pose)], info per key)."""
     sdf = state.options.get("_sdf")
     rig = state.hand
     surface = geo.HandSurface(rig)
     track = state.track
-    warnings, poses, infos = [], [], []
+    poses, infos = [], []
     prev = None
     for i, x in items:
         k = state.keys[i]
@@ -297,8 +297,32 @@ def _refine_contacts(state: SynthState, items, opts):
         x, info = solve_contact(state, rig, group, seeds, opts, surface, sdf if len(rig.vertices) else None,
                                 prior_pose=x)
         prev = (k, x, fingers)
-        x = geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], keep=fingers)
-        info["wrist_move"] = 0.0  # checked by the keyposes pass
+        poses.append((i, x))
+        infos.append({"tip_error": info["tip_error"], "penetration": info["penetration"]})
+    return poses, infos
+
+
+def _finish_contacts(state: SynthState, poses, infos, opts):
+    """The solved contact key poses (:func:`_refine_contacts`) with the fingers that do not touch
+    kept out of the object (each key on its own: spread over the cores), then checked for reach;
+    (poses, warnings)."""
+    from hoconv.parallel import map_blocks
+
+    sdf = state.options.get("_sdf")
+    rig = state.hand
+    track = state.track
+    warnings = []
+
+    def clear(n):
+        i, x = poses[n]
+        f = track.frame_at(state.keys[i].time)
+        keep = tuple(c.finger for c in track.contacts if abs(c.time - state.keys[i].time) < 1e-9)
+        return geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], keep=keep)
+
+    poses = [(i, x) for (i, _x), x in zip(poses, map_blocks(clear, range(len(poses))))]
+    for (i, x), info in zip(poses, infos):
+        group = tuple(c for c in track.contacts if abs(c.time - state.keys[i].time) < 1e-9)
+        info = {**info, "wrist_move": 0.0}  # the wrist's excursion is checked by the keyposes pass
         if len(group) == 1:
             check_reach(group[0], info, opts, warnings, state.options.get("_path"))
         else:   # each finger's own miss (info's tip_error is the group's largest)
@@ -306,9 +330,7 @@ def _refine_contacts(state: SynthState, items, opts):
             for c in group:
                 miss = float(np.linalg.norm(jw[JOINT_INDEX[f"{c.finger}_tip"], :3, 3] - c.target_obj))
                 check_reach(c, {**info, "tip_error": miss}, opts, warnings, state.options.get("_path"))
-        poses.append((i, x))
-        infos.append({"tip_error": info["tip_error"], "penetration": info["penetration"]})
-    return poses, infos, warnings
+    return poses, warnings
 
 
 retarget.name = "retarget"

@@ -64,6 +64,8 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("demo", parents=[common], help="convert every bundled example; print the figures")
     c.add_argument("-o", "--output", default="out", help="folder for the outputs and preview sheets")
     c.add_argument("--frames", type=int, default=6, help="frames per preview sheet")
+    c.add_argument("-j", "--jobs", type=int, default=None, metavar="N",
+                   help="processes to use (default: every core; the outputs are the same for any N)")
 
     c = sub.add_parser("copy", parents=[common], help="lossless round trip (format by OUT's extension)")
     c.add_argument("input")
@@ -202,7 +204,9 @@ def run(args) -> int:
             text += "\n" + "\n".join(f"  {k:<12} {v * 1000:8.1f} ms" for k, v in timings.items())
         _emit(args, info, text)
     elif cmd == "demo":
-        info = api.demo(args.output, frames=args.frames, quiet=getattr(args, "quiet", False))
+        if args.jobs is not None and args.jobs < 1:
+            raise UsageError(f"--jobs must be a whole number >= 1, not {args.jobs}")
+        info = api.demo(args.output, frames=args.frames, quiet=getattr(args, "quiet", False), jobs=args.jobs)
         _emit(args, info, info.get("table", ""))
     elif cmd == "copy":
         api.copy(args.input, args.output, in_place=args.in_place)

@@ -202,3 +202,30 @@ def test_conversion_progress_names_each_step_and_is_quiet_in_a_pipe(tmp_path, ca
     assert "7/7" in err and err.endswith("\n")
     assert main([str(src), str(tmp_path / "b.glb"), "--package", str(PACKAGE)]) == 0   # stderr is not a tty
     assert capsys.readouterr().err == ""
+
+
+def test_demo_converts_the_bundled_examples_side_by_side_as_one_by_one(tmp_path, capsys):
+    """``hoconv demo`` (two examples here): the bundled packages found, the examples converted in
+    parallel, each output and preview byte-identical to converting it on its own with one
+    process, the table and demo.json listing them in order; ``--jobs 0`` is a usage error."""
+    from pathlib import Path
+
+    import hoconv
+    from hoconv.package import find_package
+
+    root = Path(__file__).resolve().parents[1]
+    names = ["cup_pour", "pestle_crush"]
+    info = hoconv.api.demo(tmp_path / "demo", examples=names, jobs=2, quiet=True)
+    assert [r["example"] for r in info["rows"]] == names
+    assert all(r["package"] == "trained" and r["contact_mm"] <= 1.0 for r in info["rows"])
+    assert json.loads((tmp_path / "demo" / "demo.json").read_text()) == info["rows"]
+    assert info["table"].splitlines()[2].startswith("cup_pour") and info["table"].splitlines()[3].startswith("pestle_crush")
+    for name, obj in zip(names, ["cup", "pestle"]):
+        alone = tmp_path / f"{name}.glb"
+        hoconv.convert(root / "examples" / f"{name}.glb", alone, package=find_package(obj), allow_unreachable=True, jobs=1)
+        assert (tmp_path / "demo" / f"{name}.glb").read_bytes() == alone.read_bytes()
+        hoconv.preview(alone, tmp_path / f"{name}.png", frames=6)
+        assert (tmp_path / "demo" / f"{name}.png").read_bytes() == (tmp_path / f"{name}.png").read_bytes()
+    assert main(["demo", "-o", str(tmp_path / "bad"), "--jobs", "0"]) == 2
+    assert "--jobs must be a whole number >= 1, not 0" in capsys.readouterr().err
+    assert not (tmp_path / "bad").exists()

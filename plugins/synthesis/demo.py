@@ -58,12 +58,26 @@ def ensure_package(object_id: str, demo: str, work: Path, quiet=False, seed: int
     return out, "oracle"
 
 
-def run_demo(out="out", *, frames: int = 6, quiet: bool = False, examples=None, **options) -> dict:
+def _cost(src: Path) -> float:
+    """A rough cost of converting ``src``: its contacts (each a chain of pose solves), plus one."""
     from hoconv import api
+    try:
+        doc = api.read(src).doc
+        return 1.0 + sum(len(((n.get("extras") or {}).get("hoconv") or {}).get("contacts") or [])
+                         for n in doc.json.get("nodes", []))
+    except Exception:  # noqa: BLE001 - only a scheduling hint: the conversion reports any problem
+        return 1.0
+
+
+def run_demo(out="out", *, frames: int = 6, quiet: bool = False, examples=None, jobs=None, **options) -> dict:
+    """Packages first (found, or simulated and trained, one object after the other), then the
+    examples converted side by side (``jobs`` processes, default every core: each conversion then
+    runs on one; the outputs are the same for any number)."""
+    from hoconv import api, parallel
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
+    todo = []
     for name, object_id, demo in EXAMPLES:
         if examples and name not in examples:
             continue
@@ -73,16 +87,26 @@ def run_demo(out="out", *, frames: int = 6, quiet: bool = False, examples=None, 
             import make_examples
             make_examples.make(name)
         pkg, kind = ensure_package(object_id, demo, out, quiet)
+        todo.append((name, src, pkg, kind))
+
+    def one(item):
+        name, src, pkg, kind = item
         rep = api.convert(src, out / f"{name}.glb", package=pkg, report=out / f"{name}.json",
                           allow_unreachable=True, **options)
         api.preview(out / f"{name}.glb", out / f"{name}.png", frames=frames)
         m = rep["metrics"]
-        rows.append({"example": name, "package": kind, "frames": m["frames"],
-                     "contact_mm": m["contact_error_mm"], "pen_max_mm": m.get("penetration_max_mm"),
-                     "pen_mean_mm": m.get("penetration_mean_mm"), "slip_mm": m["slip_mm"],
-                     "step_deg": m["max_rotation_step_deg"], "sparc": m["sparc"],
-                     "seconds": rep["timings"]["total"], "warnings": len(rep["warnings"])})
-        _say(quiet, f"hoconv demo: wrote {out / (name + '.glb')} and {out / (name + '.png')}")
+        return {"example": name, "package": kind, "frames": m["frames"],
+                "contact_mm": m["contact_error_mm"], "pen_max_mm": m.get("penetration_max_mm"),
+                "pen_mean_mm": m.get("penetration_mean_mm"), "slip_mm": m["slip_mm"],
+                "step_deg": m["max_rotation_step_deg"], "sparc": m["sparc"],
+                "seconds": rep["timings"]["total"], "warnings": len(rep["warnings"])}
+
+    with parallel.using(jobs):
+        if len(todo) > 1 and parallel.jobs() > 1:
+            _say(quiet, f"hoconv demo: converting {len(todo)} examples on {min(parallel.jobs(), len(todo))} processes ...")
+        rows = parallel.map_blocks(one, todo, cost=[_cost(src) for _n, src, _p, _k in todo])
+    for r in rows:
+        _say(quiet, f"hoconv demo: wrote {out / (r['example'] + '.glb')} and {out / (r['example'] + '.png')}")
     head = f"{'example':<14}{'package':<9}{'frames':>7}{'contact':>9}{'pen max':>9}{'pen mean':>9}" \
            f"{'slip':>8}{'step':>8}{'sparc':>8}{'s':>7}"
     lines = [head, "-" * len(head)]

@@ -75,6 +75,12 @@ def in_worker() -> bool:
     return _IN_WORKER
 
 
+def sharing() -> bool:
+    """Whether this process is a worker of :func:`map_blocks` or is computing its own share of a
+    call while workers run (either way the other cores are busy)."""
+    return _IN_WORKER or _BUSY
+
+
 def can_fork() -> bool:
     return (not _IN_WORKER and sys.platform.startswith("linux") and hasattr(os, "fork")
             and threading.active_count() == 1)
@@ -102,13 +108,24 @@ def _flush() -> None:
             pass
 
 
+TERM_WAIT = 2.0        # seconds a worker has to end (unwinding) once the parent gives up on the call
+
+
+def _terminated(signum, frame):
+    raise SystemExit(1)
+
+
 def _worker(wfd: int, fn, items, share, mask) -> None:
     """In the forked child: compute the share, write its pickled results (length first), leave
     at once without unwinding into the caller (``os._exit``; nothing flushed, no atexit)."""
     global _IN_WORKER
     code = 1
     try:
-        signal.signal(signal.SIGINT, signal.SIG_DFL)     # Ctrl-C ends a worker, whatever it runs
+        # Ctrl-C, or the parent giving up on the call, ends a worker by an exception (its
+        # ``finally`` blocks run: no temporary file is left behind); the parent kills a worker that
+        # does not end within TERM_WAIT seconds (stuck in native code)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, _terminated)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         _IN_WORKER = True
         data = pickle.dumps([fn(items[i]) for i in share], protocol=pickle.HIGHEST_PROTOCOL)
@@ -204,13 +221,32 @@ def map_blocks(fn, items, workers: int | None = None, cost=None) -> list:
                 result[i] = y
         return result
     finally:
-        for pid, rfd, _r in children:   # interrupted: no worker outlives the call
-            try:
-                os.kill(pid, signal.SIGKILL)
-                os.waitpid(pid, 0)
-            except OSError:
-                pass
-            try:
-                os.close(rfd)
-            except OSError:
-                pass
+        _stop(children)
+
+
+def _stop(children) -> None:
+    """The call is given up on (an error or Ctrl-C here): no worker outlives it. Each is asked
+    to end (SIGTERM: it unwinds, removing its temporary files), then killed if still running after
+    :data:`TERM_WAIT` seconds."""
+    import time
+
+    for pid, _rfd, _r in children:
+        try:
+            os.kill(pid, signal.SIGTERM)
+        except OSError:
+            pass
+    deadline = time.monotonic() + TERM_WAIT
+    for pid, rfd, _r in children:
+        try:
+            os.close(rfd)               # (a worker writing its result gets EPIPE and ends)
+        except OSError:
+            pass
+        try:
+            while os.waitpid(pid, os.WNOHANG)[0] == 0:
+                if time.monotonic() > deadline:
+                    os.kill(pid, signal.SIGKILL)
+                    os.waitpid(pid, 0)
+                    break
+                time.sleep(0.005)
+        except OSError:                 # already reaped (a host ignoring SIGCHLD), or gone
+            pass

@@ -136,6 +136,31 @@ def test_no_worker_is_left_behind():
     assert fds() == before and children() == kids    # no open pipe, no child process (nor zombie)
 
 
+def _write_slowly(item):
+    import time
+
+    from hoconv.asset import atomic_output
+    folder, i = item
+    if i == 0:                      # this process's share: fails while the worker writes
+        time.sleep(0.3)
+        raise ValueError("no")
+    with atomic_output(folder / f"out{i}.bin") as tmp:
+        tmp.write_bytes(b"partial")
+        time.sleep(30)
+
+
+@linux
+def test_a_worker_is_ended_cleanly_when_this_process_fails(tmp_path):
+    """This process's share fails while a worker is writing through a temporary file: the call
+    raises at once, and the worker, asked to end, unwinds: no temporary file is left behind."""
+    import time
+    t = time.monotonic()
+    with pytest.raises(ValueError, match="no"):
+        parallel.map_blocks(_write_slowly, [(tmp_path, 0), (tmp_path, 1)], workers=2)
+    assert time.monotonic() - t < parallel.TERM_WAIT + 1.0
+    assert list(tmp_path.iterdir()) == []
+
+
 @linux
 def test_large_results_come_back_whole():
     out = parallel.map_blocks(lambda k: np.full(300_000, float(k)), range(3), workers=3)

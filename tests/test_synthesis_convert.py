@@ -85,6 +85,10 @@ def test_left_hand_passes_option_and_contacts_file(tmp_path):
     r = json.loads(rep.read_text())
     assert r["options"]["hand"] == "left" and r["passes"] == ["keyposes", "retarget", "interpolate"]
     assert len(r["metrics"]["contacts"]) == 1 and r["metrics"]["contact_error_mm"] <= 1.0
+    one = tmp_path / "left1.glb"           # the mirrored retargeting: the same on one process
+    assert main([str(src), str(one), "--package", str(PACKAGE), "--hand", "left", "--passes",
+                 "keyposes,retarget,interpolate", "--contacts", str(contacts), "-q", "--jobs", "1"]) == 0
+    assert one.read_bytes() == out.read_bytes()
 
 
 def test_third_party_pass_runs_in_order(tmp_path):
@@ -188,6 +192,9 @@ def test_fingers_touching_at_the_same_time_share_one_key_pose(tmp_path):
     m = hoconv.read(out).summary()["hoconv"]["metrics"]
     assert [(c["finger"], c["target"]) for c in m["contacts"]] == [("thumb", "key_5"), ("index", "key_6")]
     assert all(c["error_mm"] <= 1.0 for c in m["contacts"]), m["contacts"]
+    one = tmp_path / "one.glb"
+    assert main([str(src), str(one), "--package", str(PACKAGE), "-q", "--jobs", "1"]) == 0
+    assert one.read_bytes() == out.read_bytes()
 
 
 def test_conversion_progress_names_each_step_and_is_quiet_in_a_pipe(tmp_path, capsys):

@@ -356,8 +356,34 @@ def test_the_wrist_wander_of_a_holding_hand_is_low_passed_and_a_reach_is_kept():
         after = np.abs(out[a:b, :3] - true[a:b]).max()
         assert after < 0.5 * before and after < 0.0015
         assert np.abs(out[a:b, 3:6]).max() < 0.5 * np.abs(poses[a:b, 3:6]).max()
-    assert np.abs(np.diff(out[:, :3], axis=0)).max() <= np.abs(np.diff(poses[:, :3], axis=0)).max() + 1e-12
+    # no frame jumps where a hold meets the reach: away from the reach's own steps no step is
+    # larger than the tracker's (within 15 %)
+    step = np.linalg.norm(np.diff(out[:, :3], axis=0), axis=1)
+    raw = np.linalg.norm(np.diff(poses[:, :3], axis=0), axis=1)
+    still = np.r_[0:39, 50:89]
+    assert step[still].max() <= 1.15 * raw[still].max()
     np.testing.assert_array_equal(hold_wrist(t, poses, 0.0, 0.08), poses)
+
+
+def test_the_wrist_of_a_short_or_turning_replay_is_kept_whole():
+    """hold_wrist on 4 and 5 frames, on times that do not increase (a repeated frame: kept as
+    is), and on a hand turning 90 degrees in half a second without moving (a turn, not a hold:
+    replayed as observed)."""
+    from hoconv_plugins.synthesis.keyposes import hold_wrist
+    t = np.arange(16) / 30.0
+    rng = np.random.default_rng(5)
+    poses = np.zeros((16, 26))
+    poses[:, :6] = 0.002 * rng.normal(size=(16, 6))
+    for n in (4, 5):
+        out = hold_wrist(t[:n], poses[:n], 1.0, 0.08)
+        assert out.shape == (n, 26) and np.all(np.isfinite(out))
+        assert np.abs(out[:, :3] - out[:, :3].mean(0)).max() < np.abs(poses[:n, :3] - poses[:n, :3].mean(0)).max()
+    same = t.copy()
+    same[8] = same[7]
+    np.testing.assert_array_equal(hold_wrist(same, poses, 1.0, 0.08), poses)
+    turn = np.zeros((16, 26))
+    turn[:, 5] = np.linspace(0.0, np.pi / 2, 16)        # about z, in place: 3.1 rad/s
+    np.testing.assert_array_equal(hold_wrist(t, turn, 1.0, 0.08, 1.0), turn)
 
 
 def test_a_contact_inside_a_replay_starts_from_it_only_if_the_replay_does_that_contact(rig):

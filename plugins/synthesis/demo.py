@@ -102,7 +102,7 @@ def run_demo(out="out", *, frames: int = 6, quiet: bool = False, examples=None, 
                 "seconds": rep["timings"]["total"], "warnings": len(rep["warnings"])}
 
     with parallel.using(jobs):
-        if len(todo) > 1 and parallel.jobs() > 1:
+        if len(todo) > 1 and parallel.jobs() > 1 and parallel.can_fork():
             _say(quiet, f"hoconv demo: converting {len(todo)} examples on {min(parallel.jobs(), len(todo))} processes ...")
         rows = parallel.map_blocks(one, todo, cost=[_cost(src) for _n, src, _p, _k in todo])
     for r in rows:

@@ -316,10 +316,10 @@ def open3d_core():
 
 
 def query_threads() -> int:
-    """Threads of an open3d query: its default (every core) here, one in a worker process of
-    :mod:`hoconv.parallel` (the workers already fill the cores). Each point's answer is the same
+    """Threads of an open3d query: its default (every core), or one while :mod:`hoconv.parallel`
+    workers fill the cores (in a worker, or here while they run). Each point's answer is the same
     either way."""
-    return 1 if parallel.in_worker() else 0
+    return 1 if parallel.sharing() else 0
 
 
 def closest_on_triangles(tri, p) -> np.ndarray:
@@ -429,11 +429,12 @@ class ObjectSDF:
         kept: the same points asked again (a pose solve ends where the next one starts, both
         measuring the whole skin there) are not queried twice."""
         pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
-        key = (pts.tobytes(), np.ascontiguousarray(part_tf, dtype=np.float64).tobytes(), margin)
+        tf = np.ascontiguousarray(part_tf, dtype=np.float64)
+        key = (pts.tobytes(), tf.tobytes(), margin)
         last = getattr(self, "_last_sd", None)
         if last is not None and last[0] == key:
             return last[1].copy()
-        out = self.sd_grad(pts, part_tf, margin, with_grad=False)[0]
+        out = self.sd_grad(pts, tf, margin, with_grad=False)[0]
         self._last_sd = (key, out.copy())
         return out
 

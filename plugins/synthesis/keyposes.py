@@ -47,10 +47,11 @@ Options (defaults): ``tip_tolerance`` 0.001 m, ``clearance`` 0.0002 m, ``min_str
 ``max_stretch`` 4.0, ``allow_unreachable`` False, ``max_wrist_move`` 0.06 m, ``smooth_replay`` 1
 (passes of a [1, 2, 1] / 4 filter over the observed transition: tracking jitter is not replayed;
 up to 4 more while a finger angle turns faster than ``max_replay_rate`` 5 rad/s),
-``hold_smooth`` 1.0 s and ``hold_speed`` 0.08 m/s (:func:`hold_wrist`: while the observed wrist
-moves slower than that in the object's frame the hand is holding it, and the tracker's wander of
-the wrist, up to 7 mm on the bundled captures where the true wrist moves 2 mm, is low-passed over
-that many seconds; reaches are replayed as observed),
+``hold_smooth`` 1.0 s, ``hold_speed`` 0.08 m/s and ``hold_turn`` 1.0 rad/s (:func:`hold_wrist`:
+while the observed wrist moves and turns slower than that in the object's frame the hand is
+holding it, and the tracker's wander of the wrist, up to 7 mm and 0.6 rad/s on the bundled
+captures where the true wrist moves 2 mm, is low-passed over that many seconds; reaches and turns
+are replayed as observed),
 ``max_replay_turn`` 15 rad/s and ``max_replay_speed`` 2 m/s: an observed transition whose wrist
 turns or moves faster than that in the object's frame (a hand does not; the object's pose was
 mis-registered, e.g. a cup's yaw spinning in the fit) is not replayed (a warning; the hand holds
@@ -72,7 +73,7 @@ from .state import Key, Segment, SynthState, replace
 DEFAULTS = {"tip_tolerance": 0.001, "clearance": 0.0002, "min_stretch": 0.25, "max_stretch": 4.0,
             "allow_unreachable": False, "max_wrist_move": 0.06, "smooth_replay": 1,
             "max_replay_turn": 15.0, "max_replay_speed": 2.0, "max_replay_rate": 5.0, "segment_seed_reach": 0.03,
-            "hold_smooth": 1.0, "hold_speed": 0.08}
+            "hold_smooth": 1.0, "hold_speed": 0.08, "hold_turn": 1.0}
 
 
 #: the contact solve's skin stage: steps, and prior weights towards the previous step (module doc)
@@ -176,24 +177,25 @@ def smooth_replay(poses, passes: int) -> np.ndarray:
     return out
 
 
-def hold_wrist(times, poses, sigma: float, speed: float, ramp: float = 0.1) -> np.ndarray:
-    """Observed poses (M, 26) at ``times`` (M,) with the wrist's tracking wander removed where the
-    hand holds the object: while the wrist (pose[:3], the object's frame) moves slower than
-    ``speed`` (m/s, Gaussian-smoothed over 1.5 frames, two frames' margin around faster ones) it
-    is rigid in the object's frame in truth, so its 6 components are low-passed there (Gaussian,
-    ``sigma`` seconds, within each such run only: a reach between two holds is not smeared into
-    them); elsewhere (a reach, a withdrawal) the observed wrist is kept, with ``ramp`` seconds of
-    blending between the two. The finger angles are not touched. ``sigma`` 0 keeps the poses."""
+def hold_wrist(times, poses, sigma: float, speed: float, turn: float = 1.0, ramp: float = 0.1) -> np.ndarray:
+    """Observed poses (M, 26) at ``times`` (M,, increasing) with the wrist's tracking wander
+    removed where the hand holds the object. While the wrist (pose[:6], the object's frame) moves
+    slower than ``speed`` (m/s) and turns slower than ``turn`` (rad/s; both Gaussian-smoothed over
+    1.5 frames, with two frames' margin around faster ones) the hand is taken to hold the object,
+    its wrist rigid in the object's frame up to what the tracker adds, so the wrist's 6 components
+    are low-passed there (Gaussian, ``sigma`` seconds, within each such run only: a reach between
+    two holds is not smeared into them). Elsewhere (a reach, a withdrawal, a turn of the hand) the
+    observed wrist is kept. Each hold run blends in from its ends over ``ramp`` seconds (the
+    filtered wrist's weight rises linearly from the observed frame next to it), so no frame
+    jumps between the two. The finger angles are not touched. ``sigma`` 0 keeps the poses."""
     out = np.array(poses, dtype=np.float64)
     times = np.asarray(times, dtype=np.float64)
-    if sigma <= 0 or len(out) < 4:
+    if sigma <= 0 or len(out) < 4 or np.any(np.diff(times) <= 0):
         return out
     dt = float(np.median(np.diff(times)))
-    if not dt > 0:
-        return out
-    P = _gaussian(out[:, :3], 1.5)
-    v = np.linalg.norm(np.gradient(P, times, axis=0), axis=1)
-    hold = np.convolve((v > speed).astype(np.float64), np.ones(5), mode="same") == 0   # 2 frames' margin
+    move = np.linalg.norm(np.gradient(_gaussian(out[:, :3], 1.5), times, axis=0), axis=1) > speed
+    move |= np.linalg.norm(np.gradient(_gaussian(out[:, 3:6], 1.5), times, axis=0), axis=1) > turn
+    hold = np.convolve(move.astype(np.float64), np.ones(5))[2:-2] == 0      # two frames' margin
     if not hold.any():
         return out
     low = out[:, :6].copy()
@@ -201,10 +203,16 @@ def hold_wrist(times, poses, sigma: float, speed: float, ramp: float = 0.1) -> n
     for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
         if b - a >= 2:
             low[a:b] = _gaussian(out[a:b, :6], sigma / dt)
-    # (a moving average of the hold mask: a linear ramp, exactly 0 farther than ``ramp`` from a hold)
-    r = int(round(ramp / dt))
-    h = np.pad(hold.astype(np.float64), r, mode="edge")
-    w = np.convolve(h, np.full(2 * r + 1, 1.0 / (2 * r + 1)), mode="valid") if r > 0 else hold * 1.0
+    # the filtered wrist's weight: (frames to the nearest observed one) / (ramp frames + 1), <= 1
+    r = max(int(round(ramp / dt)), 0)
+    kept = np.flatnonzero(~hold)
+    if len(kept):
+        i = np.arange(len(out))
+        k = np.clip(np.searchsorted(kept, i), 1, len(kept)) - 1
+        near = np.minimum(np.abs(i - kept[k]), np.abs(i - kept[np.minimum(k + 1, len(kept) - 1)]))
+        w = np.clip(near / (r + 1.0), 0.0, 1.0)
+    else:
+        w = np.ones(len(out))
     out[:, :6] = w[:, None] * low + (1.0 - w[:, None]) * out[:, :6]
     return out
 
@@ -313,7 +321,8 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
             if not len(rate) or rate.max() <= opts["max_replay_rate"]:
                 break
             poses = smooth_replay(poses, 1)
-        poses = hold_wrist(rel[sel], poses, float(opts["hold_smooth"]), float(opts["hold_speed"]))
+        poses = hold_wrist(rel[sel], poses, float(opts["hold_smooth"]), float(opts["hold_speed"]),
+                           float(opts["hold_turn"]))
         inside = (placed >= t0 - 1e-9) & (placed <= t1 + 1e-9)
         if inside.sum() < 2:
             warnings.append(f"transition {tr.src} -> {tr.dst} at {tr.midpoint:.2f} s: its hand interval lies outside the animation")

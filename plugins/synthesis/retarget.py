@@ -231,7 +231,9 @@ def retarget(**options):
                 n += len(g.poses)
             return poses, segs, res[n:n + len(state.segments)], res[:len(others)]
 
-        (cposes, cinfo), (oposes, seg_poses, theta1, oconv) = map_blocks(lambda part: part(), [contact_part, other_part])
+        parts = [contact_part, other_part] if contacts else [other_part]
+        done = map_blocks(lambda part: part(), parts)
+        (cposes, cinfo), (oposes, seg_poses, theta1, oconv) = done if contacts else (([], []), done[0])
         cposes, warnings = _finish_contacts(new, cposes, cinfo, opts)
         conv = {}
         for (i, x), info in zip(cposes, cinfo):

@@ -158,6 +158,37 @@ def test_a_distance_asked_again_is_the_same_and_any_change_is_asked_anew():
     assert sdf.sd(pts, tf, margin=0.01)[2] == 0.01          # beyond the margin: +margin
 
 
+def _palm_inside(rig, pose, sdf, tf, clearance=0.0002):
+    w, j = np.asarray(rig.skin_weights), np.asarray(rig.skin_joints)
+    idx = np.flatnonzero(np.isin(j[np.arange(len(j)), np.argmax(w, axis=1)], geo.PALM_JOINTS))
+    v = rig.skin(geo.joint_world(rig, np.asarray(pose)[None], np.eye(3))[0])[idx]
+    return float(sdf.sd(v, tf).min()) < clearance - 1e-6
+
+
+def test_a_palm_the_back_of_the_hand_cannot_free_is_pushed_out_the_way_out(rig):
+    """The palm's side 8 mm into a part that runs on for 13 cm behind the back of the hand: pushed
+    along the back (4 cm at most) it stays in, so it is pushed out sideways (the way out of its
+    vertices inside), and only where asked (``way_out``; a contact's pose is not); a palm that the
+    back of the hand frees still goes that way."""
+    import trimesh
+    pose = np.zeros(26)
+    tf = np.eye(4)[None]
+    side = trimesh.creation.box(bounds=[(0.045, -0.05, -0.2), (0.2, 0.15, 0.1)])   # palm x reaches 0.0528
+    sdf = geo.ObjectSDF([("side", np.asarray(side.vertices), np.asarray(side.faces))])
+    assert _palm_inside(rig, pose, sdf, tf)
+    same, push = geo.palm_push(rig, pose, np.eye(3), sdf, tf)
+    assert push == 0.0 and np.array_equal(same, pose)
+    out, push = geo.palm_push(rig, pose, np.eye(3), sdf, tf, way_out=True)
+    move = out[:3] - pose[:3]
+    assert 0.0075 < push < 0.0095 and move[0] < -0.0075 and np.abs(move[1:]).max() < 0.001
+    np.testing.assert_array_equal(out[3:], pose[3:])
+    assert not _palm_inside(rig, out, sdf, tf)
+    below = trimesh.creation.box(bounds=[(-0.3, -0.2, -0.3), (0.3, -0.02, 0.3)])      # palm y reaches -0.0245
+    sdf = geo.ObjectSDF([("below", np.asarray(below.vertices), np.asarray(below.faces))])
+    out, push = geo.palm_push(rig, pose, np.eye(3), sdf, tf, way_out=True)
+    assert 0.004 < push < 0.006 and np.array_equal(out[[0, 2]], pose[[0, 2]]) and not _palm_inside(rig, out, sdf, tf)
+
+
 def test_clearing_a_frozen_hand_that_a_part_moves_into_has_no_pop(rig):
     """A (thick) box rises into a frozen hand between two key frames and goes back: the dense
     track is cleared (much less depth) and the key frames and the steps next to them are left

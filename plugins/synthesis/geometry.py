@@ -616,9 +616,13 @@ PALM_JOINTS = tuple(JOINT_INDEX[j] for j in ("wrist", "palm", "index_metacarpal"
 
 
 def palm_push(rig: HandRig, pose, ref, sdf: ObjectSDF, part_tf, clearance: float = 0.0002,
-              max_push: float = 0.04) -> tuple[np.ndarray, float]:
+              max_push: float = 0.04, way_out: bool = False) -> tuple[np.ndarray, float]:
     """Move the whole hand rigidly along the back of the palm (+Y of the wrist) until no palm
-    vertex is inside the object: (pose, push distance). A rig without skin is returned as is."""
+    vertex is inside the object: (pose, push distance). Where that does not get it out within
+    ``max_push`` (the palm between two parts, or pushed along a long part) and ``way_out`` is
+    set, along the way out of the palm vertices inside instead (their depth-weighted mean outward
+    normal). A rig without skin is returned as is; a palm that is not freed is left where it
+    is."""
     if not len(rig.vertices) or sdf is None:
         return np.asarray(pose, dtype=np.float64), 0.0
     w = np.asarray(rig.skin_weights)
@@ -637,22 +641,33 @@ def palm_push(rig: HandRig, pose, ref, sdf: ObjectSDF, part_tf, clearance: float
     # would make its distance jump)
     bound = np.full(len(v), -np.inf)
     at = np.zeros(len(v))
+    direction = back
 
     def inside(s) -> bool:
         """Whether some palm vertex lies closer than ``clearance`` to the object (or in it) at
-        push ``s``."""
+        push ``s`` along ``direction``."""
         ask = np.flatnonzero(bound - np.abs(s - at) < clearance + 1e-6)
         if not len(ask):
             return False
-        d = sdf.sd(v[ask] + s * back, part_tf, margin=0.01)
+        d = sdf.sd(v[ask] + s * direction, part_tf, margin=0.01)
         bound[ask], at[ask] = d, s
         return bool(np.min(d) < clearance)
 
     if not inside(0.0):
         return np.asarray(pose, dtype=np.float64), 0.0
+    if inside(max_push):
+        if not way_out:
+            return np.asarray(pose, dtype=np.float64), 0.0
+        d, g = sdf.sd_grad(v, part_tf, margin=0.01)
+        w = np.maximum(clearance - d, 0.0)
+        out_dir = (w[:, None] * g).sum(axis=0)
+        if np.linalg.norm(out_dir) < 1e-12:
+            return np.asarray(pose, dtype=np.float64), 0.0
+        direction = out_dir / np.linalg.norm(out_dir)
+        bound[:], at[:] = -np.inf, 0.0
+        if inside(max_push):
+            return np.asarray(pose, dtype=np.float64), 0.0
     lo, hi = 0.0, max_push
-    if inside(hi):
-        return np.asarray(pose, dtype=np.float64), 0.0
     for _ in range(14):
         mid = 0.5 * (lo + hi)
         if inside(mid):
@@ -660,7 +675,7 @@ def palm_push(rig: HandRig, pose, ref, sdf: ObjectSDF, part_tf, clearance: float
         else:
             hi = mid
     out = np.array(pose, dtype=np.float64)
-    out[:3] += hi * back
+    out[:3] += hi * direction
     return out, hi
 
 

@@ -13,8 +13,9 @@ For every hand pose the synthesis holds (key frames, observed transition replays
    tip on the target within 1 mm, finger pad flat on the surface, no skin vertex inside the object;
    started from the retargeted pose and, for a press following one with the same finger, from that
    one's solution; always pulled towards the retargeted pose), and every other key pose is pushed
-   out of the object if the rig's skin enters it; a segment's replay gets the corrections of its
-   end keys blended linearly. A rig without a skin (the demonstrator's skeleton) has no surface to
+   out of the object if the rig's skin enters it (the palm along the back of the hand, or, where
+   that does not free it, along the way out of its vertices inside; then the fingers); a
+   segment's replay gets the corrections of its end keys blended linearly. A rig without a skin (the demonstrator's skeleton) has no surface to
    keep out: tip and prior only.
 
 ``hand="left"`` (or a left rig): the poses are retargeted to the right version of the rig and
@@ -267,7 +268,9 @@ def _refine_others(state: SynthState, items, opts) -> list:
     for n, (i, x) in enumerate(items):
         if opts["depenetrate"] and sdf is not None:
             f = track.frame_at(state.keys[i].time)
-            x, _push = geo.palm_push(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"])
+            # (no contact to keep: a palm that the back of the hand does not free is pushed out
+            # along the object's way out)
+            x, _push = geo.palm_push(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], way_out=True)
             if n < opts["max_depenetrate"]:
                 x = geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"])
         out.append((i, x))

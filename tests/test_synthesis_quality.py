@@ -312,6 +312,37 @@ def test_retreat_clears_a_part_that_closes_onto_a_frozen_hand_at_the_end(rig):
     assert np.abs(np.diff(out, axis=0)).max() < 0.07
 
 
+def test_a_frozen_hand_backs_away_as_fast_as_a_part_closes_through_it_without_a_pop(rig):
+    """Right after the last key a thin plate starts to rise through the curled, frozen hand and
+    goes on for 4 cm (a display closing onto a hand whose observed transition was not captured):
+    no local correction helps and a retreat eased in over the usual few frames would snap the
+    fingers open (it was refused: the plate stayed 2 mm in). The hand follows the plate instead,
+    backing away and relaxing frame by frame: clear, the key untouched, no finger faster than
+    0.05 rad a frame."""
+    import trimesh
+    T = 60
+    pose = np.zeros(26)
+    pose[6:] = 0.8 * np.array([d.kind == "flex" for d in rig.dofs])
+    poses = np.repeat(pose[None], T, 0)
+    V = rig.skin(geo.joint_world(rig, pose[None], np.eye(3))[0])
+    low, c = float(V[:, 1].min()), V.mean(axis=0)
+    box = trimesh.creation.box(extents=(0.4, 0.004, 0.4))
+    box.apply_translation([c[0], low - 0.0025, c[2]])
+    sdf = geo.ObjectSDF([("plate", np.asarray(box.vertices), np.asarray(box.faces))])
+    tf = np.repeat(np.eye(4)[None, None], T, 0)
+    tf[:, 0, 1, 3] = 0.04 * np.clip((np.arange(T) - 1) / 40.0, 0.0, 1.0)
+    full = Penetration(rig, sdf)
+    before = full.per_frame(geo.joint_world(rig, poses, np.eye(3)), tf)
+    assert before.max() > 0.0015 and before[0] == 0.0
+    out = geo.clear_interval(rig, poses, np.eye(3), sdf, tf, 0, T - 1, penetration=Penetration(rig, sdf, stride=4),
+                             open_end=True)
+    after = full.per_frame(geo.joint_world(rig, out, np.eye(3)), tf)
+    assert after.max() < 0.0008
+    np.testing.assert_array_equal(out[0], poses[0])
+    assert np.abs(np.diff(out[:, 6:], axis=0)).max() <= 0.05 + 1e-9
+    assert np.all(np.diff(np.abs(out[:, 6:] - pose[6:]).sum(axis=1)) >= -1e-12)   # it never comes back
+
+
 def _replay_scene(wrist, angles, rel):
     """A state with one object transition a -> b and a package holding one observed transition."""
     from hoconv_plugins.synthesis.state import SynthState
@@ -477,6 +508,10 @@ def test_a_replay_shorter_than_two_frames_is_not_a_segment():
     rel = np.linspace(-0.05, 0.05, 3)   # 100 ms: three frames
     segs, _ = place_segments(_replay_scene(wrist, np.zeros((3, 20)), rel), opts)
     assert len(segs) == 1
+    # shorter than min_replay (a replay cut down to a frame or two: a jump, not a motion): dropped
+    rel = np.linspace(-0.04, 0.04, 3)   # 80 ms, still three frames
+    assert place_segments(_replay_scene(wrist, np.zeros((3, 20)), rel), opts)[0] == []
+    assert len(place_segments(_replay_scene(wrist, np.zeros((3, 20)), rel), dict(opts, min_replay=0.0))[0]) == 1
 
 
 def test_a_retargeted_replay_is_low_passed_once_more(tmp_path, rig):

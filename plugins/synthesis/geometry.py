@@ -850,7 +850,7 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
             # keys, or a part closes onto a frozen hand): the hand retreats, eased in and out over
             # the run like the others (lift off, travel, descend onto the next key)
             trial, d2 = retreat(rig, poses, ref, penetration, part_tf, f, bump, inner, lo, hi, tolerance,
-                                direction=_away(sdf, poses[f], part_tf[f]))
+                                direction=_away(sdf, poses[f], part_tf[f]), follow=open_end)
             if trial is None or not _accept(poses, trial, depth, d2, lo, hi, keep_steps) \
                     or not _no_new_pop(poses, trial, lo, hi):
                 break
@@ -891,20 +891,28 @@ def _away(sdf, pose, part_tf) -> np.ndarray:
 
 
 def retreat(rig: HandRig, poses, ref, penetration, part_tf, f: int, bump, inner, lo: int, hi: int,
-            tolerance: float, steps: int = 12, direction=None) -> tuple[np.ndarray | None, np.ndarray | None]:
+            tolerance: float, steps: int = 12, direction=None, follow: bool = False,
+            max_step: float = 0.05) -> tuple[np.ndarray | None, np.ndarray | None]:
     """The hand of frame ``f`` moved along ``direction`` (unit, object frame; default the back of
     its palm, +Y of the wrist; :func:`clear_interval` passes the direction from the object's
     centre to the wrist) by up to ``RETREAT_DISTANCE`` with its fingers' flexion relaxed by up to ``RETREAT_OPEN`` (both
     proportional to one amount ``s`` in [0, 1]), added over ``lo..hi`` with the time window
     ``bump``: the smallest ``s`` that keeps every frame of ``inner`` within ``tolerance`` (the
     crossing linearly between grid points: continuous in the input), else the grid amount with
-    the least largest depth. Returns (poses, per-frame depth of ``inner``) or (None, None)."""
+    the least largest depth. With ``follow`` (a part closing onto a hand that stays after the last
+    key) the amount follows the part instead: at each frame the smallest that clears it, never
+    going back, reached in time while changing by no more than ``max_step`` radians of any finger
+    (and ``max_step`` / ``RETREAT_OPEN`` of the distance) a frame, from 0 at ``lo``; the hand
+    backs away as the part closes, with no pop. Returns (poses, per-frame depth of ``inner``) or
+    (None, None)."""
     flex = np.array([6 + k for k, d in enumerate(rig.dofs) if d.kind == "flex"], dtype=np.int64)
     unit = np.zeros(26)
     unit[:3] = RETREAT_DISTANCE * (wrist_matrix(poses[f], ref)[:3, 1] if direction is None else np.asarray(direction))
     unit[flex] = -RETREAT_OPEN * poses[f][flex]
     s_ = np.linspace(0.0, 1.0, steps + 1)[1:]
     sub = np.asarray(inner) - lo
+    if follow:
+        return _retreat_following(poses, ref, penetration, part_tf, unit, s_, inner, lo, hi, tolerance, max_step)
     trials = np.repeat(poses[None], len(s_), axis=0)
     trials[:, lo:hi + 1] += s_[:, None, None] * bump[None, :, None] * unit[None, None]
     win = trials[:, lo:hi + 1][:, sub].reshape(-1, 26)
@@ -926,6 +934,39 @@ def retreat(rig: HandRig, poses, ref, penetration, part_tf, f: int, bump, inner,
     trial = poses.copy()
     trial[lo:hi + 1] += sj * bump[:, None] * unit[None]
     d2 = penetration.of_poses(trial[inner], ref, np.asarray(part_tf)[inner])
+    return trial, d2
+
+
+def _retreat_following(poses, ref, penetration, part_tf, unit, s_, inner, lo: int, hi: int, tolerance: float,
+                       max_step: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`retreat` with ``follow``: a per-frame amount."""
+    inner = np.asarray(inner)
+    tf = np.asarray(part_tf)
+    # the depth of every frame of ``inner`` at every grid amount (and at none)
+    grid = np.concatenate([[0.0], s_])
+    cand = poses[inner][None] + grid[:, None, None] * unit[None, None]
+    dd = penetration.of_poses(cand.reshape(-1, 26), ref, np.repeat(tf[inner][None], len(grid), 0)
+                              .reshape((-1,) + tf.shape[1:])).reshape(len(grid), len(inner))
+    need = np.zeros(hi - lo + 1)
+    for c, t in enumerate(inner - lo):
+        ok = np.flatnonzero(dd[:, c] <= tolerance)
+        if not len(ok):
+            need[t] = grid[int(np.argmin(np.round(dd[:, c], 5)))]
+        elif ok[0] > 0:   # the crossing, linearly between the grid points
+            j = int(ok[0])
+            a0, a1 = dd[j - 1, c] - tolerance, dd[j, c] - tolerance
+            need[t] = grid[j - 1] + (grid[j] - grid[j - 1]) * a0 / max(a0 - a1, 1e-12)
+    need = np.maximum.accumulate(need)                   # once backed away, the hand stays
+    rate = min(max_step / max(float(np.abs(unit[6:]).max()), 1e-12), max_step / RETREAT_OPEN)
+    amount = need.copy()
+    for t in range(len(amount) - 2, -1, -1):             # started early enough to be there in time
+        amount[t] = max(amount[t], amount[t + 1] - rate)
+    amount[0] = 0.0                                      # the key frame is left as it is
+    for t in range(1, len(amount)):                      # (from 0 at the key: no faster than the rate)
+        amount[t] = min(amount[t], amount[t - 1] + rate)
+    trial = poses.copy()
+    trial[lo:hi + 1] += amount[:, None] * unit[None]
+    d2 = penetration.of_poses(trial[inner], ref, tf[inner])
     return trial, d2
 
 

@@ -37,8 +37,9 @@ the replay is not itself doing (its tip farther than ``segment_seed_reach`` from
 phone's last key press just before the hand goes for the display) starts it (the
 demonstrator's reach from elsewhere before it is dropped); that contact's key is then the
 segment's start or end key. A press the replay does before the transition (a camera's button,
-which starts it) stays inside it. A segment that covers fewer than two frames of the animation
-is dropped (its keys remain).
+which starts it) stays inside it. A segment that covers fewer than two frames of the animation,
+or is shorter than ``min_replay`` (0.1 s: a replay cut down to a frame or two, which would jump
+from the contact's pose to its own), is dropped (the contacts' keys remain).
 
 The end key of a segment is the pose the blend pass steers to (equation (3)'s Theta_1): the start
 pose of the next segment when no contact key lies in between, else the replay's own end pose.
@@ -51,7 +52,7 @@ up to 4 more while a finger angle turns faster than ``max_replay_rate`` 5 rad/s)
 while the observed wrist moves and turns slower than that in the object's frame the hand is
 holding it, and the tracker's wander of the wrist, up to 7 mm and 0.6 rad/s on the bundled
 captures where the true wrist moves 2 mm, is low-passed over that many seconds; reaches and turns
-are replayed as observed),
+are replayed as observed), ``min_replay`` 0.1 s,
 ``max_replay_turn`` 15 rad/s and ``max_replay_speed`` 2 m/s: an observed transition whose wrist
 turns or moves faster than that in the object's frame (a hand does not; the object's pose was
 mis-registered, e.g. a cup's yaw spinning in the fit) is not replayed (a warning; the hand holds
@@ -73,7 +74,7 @@ from .state import Key, Segment, SynthState, replace
 DEFAULTS = {"tip_tolerance": 0.001, "clearance": 0.0002, "min_stretch": 0.25, "max_stretch": 4.0,
             "allow_unreachable": False, "max_wrist_move": 0.06, "smooth_replay": 1,
             "max_replay_turn": 15.0, "max_replay_speed": 2.0, "max_replay_rate": 5.0, "segment_seed_reach": 0.03,
-            "hold_smooth": 1.0, "hold_speed": 0.08, "hold_turn": 1.0}
+            "hold_smooth": 1.0, "hold_speed": 0.08, "hold_turn": 1.0, "min_replay": 0.1}
 
 
 #: the contact solve's skin stage: steps, and prior weights towards the previous step (module doc)
@@ -350,7 +351,10 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
                 out.pop()
         out.append(g)
     times = np.asarray(track.times)
-    out = [g for g in out if np.count_nonzero((times >= g.start - 1e-9) & (times <= g.end + 1e-9)) >= 2]
+    # (a replay cut to a few frames would jump from the contact's pose to the replay's in one:
+    # left out, the hand holds its pose as when the package has no such transition)
+    out = [g for g in out if np.count_nonzero((times >= g.start - 1e-9) & (times <= g.end + 1e-9)) >= 2
+           and g.end - g.start >= float(opts["min_replay"]) - 1e-9]
     return out, warnings
 
 

@@ -354,6 +354,32 @@ def _replay_scene(wrist, angles, rel):
     return SynthState(track=track, package=pkg, rig=None, demonstrator=None, hand=None, ref=np.eye(3), options={})
 
 
+def test_a_replay_follows_the_object_while_it_moves_and_keeps_its_pace_around_it():
+    """An observed transition of 0.2 s animated ten times slower (2 s): the hand's replay while the
+    object moves is stretched to it exactly (the hand drives the part), before and after it
+    by at most ``max_stretch``; at a ratio within the limits the stretch is one ratio throughout."""
+    from hoconv_plugins.synthesis.keyposes import DEFAULTS, place_segments
+    from hoconv_plugins.synthesis.state import SynthState
+    rel = np.linspace(-0.6, 0.6, 37)                     # observed: 0.2 s transition, hand +-0.6 s
+    wrist = np.repeat(np.eye(4)[None], len(rel), 0)
+    arrays = {"transition/0/times": rel, "transition/0/wrist": wrist, "transition/0/angles": np.zeros((len(rel), 20))}
+    pkg = SimpleNamespace(transitions=[{"from": "a", "to": "b", "duration": 0.2}], arrays=arrays)
+
+    def placed(duration, **opts):
+        tr = SimpleNamespace(src="a", dst="b", start=5.0 - duration / 2, end=5.0 + duration / 2, midpoint=5.0)
+        track = SimpleNamespace(times=np.linspace(0.0, 10.0, 301), transitions=[tr], contacts=())
+        st = SynthState(track=track, package=pkg, rig=None, demonstrator=None, hand=None, ref=np.eye(3), options={})
+        return place_segments(st, dict(DEFAULTS, **opts))[0][0].times
+
+    t = placed(2.0)                                      # ratio 10, max_stretch 4
+    inside = np.abs(rel) <= 0.1 + 1e-12
+    np.testing.assert_allclose(t[inside], 5.0 + 10.0 * rel[inside], atol=1e-12)
+    np.testing.assert_allclose(t[0], 5.0 - 1.0 - 4.0 * 0.5, atol=1e-12)
+    np.testing.assert_allclose(t[-1], 5.0 + 1.0 + 4.0 * 0.5, atol=1e-12)
+    assert np.all(np.diff(t) > 0)
+    np.testing.assert_allclose(placed(0.5), 5.0 + 2.5 * rel, atol=1e-12)   # ratio 2.5: uniform
+
+
 def test_a_replay_with_an_implausibly_fast_wrist_is_not_replayed():
     """An observed transition whose wrist spins about the object (a mis-registered object pose)
     is left out with a warning; a plausible one is placed."""

@@ -28,7 +28,9 @@ An unreachable contact is an error, or with ``allow_unreachable`` a warning keep
 package's transition between the same states; the observed hand interval (with the reach before
 it and the withdrawal after it that the package stores with it) is placed around the
 animation's own transition midpoint at the package's offsets, stretched by the ratio of the
-animation's transition duration to the observed one (``stretch`` = 1 keeps the offsets exactly),
+animation's transition duration to the observed one: exactly while the object moves (the hand
+drives it: a transition played ten times slower is followed ten times slower), within
+``min_stretch`` .. ``max_stretch`` before and after it (``stretch`` = 1 keeps the offsets exactly),
 giving a segment (the replay, refined by the blend pass) with key frames at its start and end.
 The artist's contacts inside the placed replay but outside the object's own transition (while
 the object moves the hand is busy with it) cut it (:func:`cut_at_contacts`): the first one after
@@ -288,8 +290,8 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
         dur = tr.end - tr.start
         k, pt = min(cands, key=lambda c: abs(float(c[1].get("duration", 0.0)) - dur))
         obs = float(pt.get("duration", 0.0))
-        s = dur / obs if obs > 1e-6 and dur > 1e-6 else 1.0
-        s = float(np.clip(s, opts["min_stretch"], opts["max_stretch"]))
+        raw = dur / obs if obs > 1e-6 and dur > 1e-6 else 1.0
+        s = float(np.clip(raw, opts["min_stretch"], opts["max_stretch"]))
         a = pkg.arrays
         if f"transition/{k}/times" not in a:
             warnings.append(f"package transition {k} has no observed hand arrays")
@@ -309,7 +311,10 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
                             f"in the object's frame ({speed[0]:.0f} rad/s, {speed[1]:.1f} m/s: a mis-registered object "
                             f"pose); not replayed, the hand holds its pose")
             continue
-        placed = tr.midpoint + s * rel[sel]
+        # the object's own transition (the hand drives it) to the animation's timing exactly, the
+        # hand's motion before and after it stretched within min_stretch .. max_stretch
+        r, half = rel[sel], 0.5 * obs
+        placed = tr.midpoint + np.where(np.abs(r) <= half, raw * r, np.sign(r) * (raw - s) * half + s * r)
         poses = geo.make_pose(a[f"transition/{k}/wrist"][sel], a[f"transition/{k}/angles"][sel], state.ref)
         poses[:, 3:6] = geo.continuous_rotvec(poses[:, 3:6])
         passes = int(opts.get("smooth_replay", 0) or 0)

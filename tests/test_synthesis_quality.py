@@ -183,6 +183,12 @@ def test_a_palm_the_back_of_the_hand_cannot_free_is_pushed_out_the_way_out(rig):
     assert 0.0075 < push < 0.0095 and move[0] < -0.0075 and np.abs(move[1:]).max() < 0.001
     np.testing.assert_array_equal(out[3:], pose[3:])
     assert not _palm_inside(rig, out, sdf, tf)
+    # a small part 2 cm beyond the palm on the way out: the first free push, not one past it
+    block = trimesh.creation.box(bounds=[(-0.064, -0.05, -0.2), (-0.056, 0.15, 0.1)])
+    sdf2 = geo.ObjectSDF([("side", np.asarray(side.vertices), np.asarray(side.faces)),
+                          ("block", np.asarray(block.vertices), np.asarray(block.faces))])
+    out2, push2 = geo.palm_push(rig, pose, np.eye(3), sdf2, np.repeat(tf, 2, axis=0).reshape(2, 4, 4), way_out=True)
+    assert abs(push2 - push) < 1e-4 and not _palm_inside(rig, out2, sdf2, np.repeat(tf, 2, axis=0).reshape(2, 4, 4))
     below = trimesh.creation.box(bounds=[(-0.3, -0.2, -0.3), (0.3, -0.02, 0.3)])      # palm y reaches -0.0245
     sdf = geo.ObjectSDF([("below", np.asarray(below.vertices), np.asarray(below.faces))])
     out, push = geo.palm_push(rig, pose, np.eye(3), sdf, tf, way_out=True)

@@ -615,14 +615,19 @@ PALM_JOINTS = tuple(JOINT_INDEX[j] for j in ("wrist", "palm", "index_metacarpal"
                                                "middle_proximal", "ring_proximal", "little_proximal"))
 
 
+WAY_OUT_STEP = 0.002       # m: palm_push's steps along the way out before bisecting
+WAY_OUT_AGREEMENT = 0.1    # the palm's inside normals must agree this much (|sum w n| / sum w)
+
+
 def palm_push(rig: HandRig, pose, ref, sdf: ObjectSDF, part_tf, clearance: float = 0.0002,
               max_push: float = 0.04, way_out: bool = False) -> tuple[np.ndarray, float]:
     """Move the whole hand rigidly along the back of the palm (+Y of the wrist) until no palm
     vertex is inside the object: (pose, push distance). Where that does not get it out within
     ``max_push`` (the palm between two parts, or pushed along a long part) and ``way_out`` is
     set, along the way out of the palm vertices inside instead (their depth-weighted mean outward
-    normal). A rig without skin is returned as is; a palm that is not freed is left where it
-    is."""
+    normal, if they agree on it), to the first free push in ``WAY_OUT_STEP`` steps (not past a
+    small part beyond). A rig without skin is returned as is; a palm that is not freed is left
+    where it is."""
     if not len(rig.vertices) or sdf is None:
         return np.asarray(pose, dtype=np.float64), 0.0
     w = np.asarray(rig.skin_weights)
@@ -655,19 +660,27 @@ def palm_push(rig: HandRig, pose, ref, sdf: ObjectSDF, part_tf, clearance: float
 
     if not inside(0.0):
         return np.asarray(pose, dtype=np.float64), 0.0
+    lo, hi = 0.0, max_push
     if inside(max_push):
         if not way_out:
             return np.asarray(pose, dtype=np.float64), 0.0
         d, g = sdf.sd_grad(v, part_tf, margin=0.01)
-        w = np.maximum(clearance - d, 0.0)
-        out_dir = (w[:, None] * g).sum(axis=0)
-        if np.linalg.norm(out_dir) < 1e-12:
+        depth = np.maximum(clearance - d, 0.0)
+        out_dir = (depth[:, None] * g).sum(axis=0)
+        # (the vertices inside must agree on the way out: where their normals nearly cancel, the
+        # palm sits between parts and the direction would follow float noise)
+        if np.linalg.norm(out_dir) < WAY_OUT_AGREEMENT * depth.sum():
             return np.asarray(pose, dtype=np.float64), 0.0
         direction = out_dir / np.linalg.norm(out_dir)
         bound[:], at[:] = -np.inf, 0.0
-        if inside(max_push):
+        # the first free push in steps of WAY_OUT_STEP (a push past a small part on the way would
+        # free the palm too, on the far side of it), then bisected within that step
+        hi = next((s_ for s_ in np.arange(1, int(np.ceil(max_push / WAY_OUT_STEP)) + 1) * WAY_OUT_STEP
+                   if not inside(min(s_, max_push))), None)
+        if hi is None:
             return np.asarray(pose, dtype=np.float64), 0.0
-    lo, hi = 0.0, max_push
+        hi = min(float(hi), max_push)
+        lo = max(hi - WAY_OUT_STEP, 0.0)
     for _ in range(14):
         mid = 0.5 * (lo + hi)
         if inside(mid):
@@ -776,8 +789,9 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
     a thin part) no local correction helps: between two keys the whole path is first tried as a
     :func:`detour` (lift off away from the object, travel, descend onto the next key), and a
     failed local correction falls back to a :func:`retreat` (the hand backed away from the
-    object's centre, fingers relaxed, over the run; with ``open_end`` held to the last frame: a
-    part that closes onto a frozen hand with no observed transition)."""
+    object's centre, fingers relaxed, over the run; with ``open_end`` following the part frame by
+    frame from ``lo`` and held to the last frame: a part that closes onto a frozen hand with no
+    observed transition)."""
     poses = np.array(poses, dtype=np.float64)
     if sdf is None or penetration is None or hi - lo < 2 or not len(rig.vertices):
         return poses
@@ -902,8 +916,8 @@ def retreat(rig: HandRig, poses, ref, penetration, part_tf, f: int, bump, inner,
     the least largest depth. With ``follow`` (a part closing onto a hand that stays after the last
     key) the amount follows the part instead: at each frame the smallest that clears it, never
     going back, reached in time while changing by no more than ``max_step`` radians of any finger
-    (and ``max_step`` / ``RETREAT_OPEN`` of the distance) a frame, from 0 at ``lo``; the hand
-    backs away as the part closes, with no pop. Returns (poses, per-frame depth of ``inner``) or
+    (and ``max_step`` / ``RETREAT_OPEN`` of the amount, 5 mm of the distance) a frame (per frame:
+    at 30 frames/s), from 0 at ``lo``; the hand backs away as the part closes, with no pop. Returns (poses, per-frame depth of ``inner``) or
     (None, None)."""
     flex = np.array([6 + k for k, d in enumerate(rig.dofs) if d.kind == "flex"], dtype=np.int64)
     unit = np.zeros(26)
@@ -951,7 +965,11 @@ def _retreat_following(poses, ref, penetration, part_tf, unit, s_, inner, lo: in
     for c, t in enumerate(inner - lo):
         ok = np.flatnonzero(dd[:, c] <= tolerance)
         if not len(ok):
-            need[t] = grid[int(np.argmin(np.round(dd[:, c], 5)))]
+            # no amount clears this frame: the least deep one, if it is worth it (a tenth of a
+            # millimetre or a fifth of the depth less), else none (no full retreat for nothing)
+            b = int(np.argmin(np.round(dd[:, c], 5)))
+            if dd[0, c] - dd[b, c] >= max(1e-4, 0.2 * dd[0, c]):
+                need[t] = grid[b]
         elif ok[0] > 0:   # the crossing, linearly between the grid points
             j = int(ok[0])
             a0, a1 = dd[j - 1, c] - tolerance, dd[j, c] - tolerance

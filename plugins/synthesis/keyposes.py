@@ -28,9 +28,10 @@ An unreachable contact is an error, or with ``allow_unreachable`` a warning keep
 package's transition between the same states; the observed hand interval (with the reach before
 it and the withdrawal after it that the package stores with it) is placed around the
 animation's own transition midpoint at the package's offsets, stretched by the ratio of the
-animation's transition duration to the observed one: exactly while the object moves (the hand
-drives it: a transition played ten times slower is followed ten times slower), within
-``min_stretch`` .. ``max_stretch`` before and after it (``stretch`` = 1 keeps the offsets exactly),
+animation's transition duration to the observed one: exactly over the observed transition's
+duration centred on its midpoint (while the object moves the hand drives it: a transition played
+ten times slower is followed ten times slower), within ``min_stretch`` .. ``max_stretch`` before
+and after that (``stretch`` = 1 keeps the offsets exactly),
 giving a segment (the replay, refined by the blend pass) with key frames at its start and end.
 The artist's contacts inside the placed replay but outside the object's own transition (while
 the object moves the hand is busy with it) cut it (:func:`cut_at_contacts`): the first one after
@@ -342,7 +343,15 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
         segs.append(Segment(float(placed[0]), float(placed[-1]), placed, poses, poses[-1].copy(),
                             {"index": k, "from": tr.src, "to": tr.dst, "midpoint": tr.midpoint, "stretch": s,
                              "offsets": [float(lo_r), float(hi_r)]}))
-    segs.sort(key=lambda g: g.start)
+    times = np.asarray(track.times)
+
+    def long_enough(g) -> bool:
+        # (a replay cut to a few frames would jump from the contact's pose to the replay's in one:
+        # left out, the hand holds its pose as when the package has no such transition)
+        return np.count_nonzero((times >= g.start - 1e-9) & (times <= g.end + 1e-9)) >= 2 \
+            and g.end - g.start >= float(opts["min_replay"]) - 1e-9
+
+    segs = sorted((g for g in segs if long_enough(g)), key=lambda g: g.start)
     # no overlaps: a later segment starts where the earlier one is cut
     out = []
     for g in segs:
@@ -355,11 +364,7 @@ def place_segments(state: SynthState, opts: dict) -> list[Segment]:
             else:
                 out.pop()
         out.append(g)
-    times = np.asarray(track.times)
-    # (a replay cut to a few frames would jump from the contact's pose to the replay's in one:
-    # left out, the hand holds its pose as when the package has no such transition)
-    out = [g for g in out if np.count_nonzero((times >= g.start - 1e-9) & (times <= g.end + 1e-9)) >= 2
-           and g.end - g.start >= float(opts["min_replay"]) - 1e-9]
+    out = [g for g in out if long_enough(g)]      # (and once more after the cuts)
     return out, warnings
 
 

@@ -182,11 +182,15 @@ def _fmt_inspect(s: dict) -> str:
     return "\n".join(lines)
 
 
+def _check_jobs(args) -> None:
+    if args.jobs is not None and args.jobs < 1:
+        raise UsageError(f"--jobs must be a whole number >= 1, not {args.jobs}")
+
+
 def run(args) -> int:
     cmd = args.command
     if cmd == "convert":
-        if args.jobs is not None and args.jobs < 1:
-            raise UsageError(f"--jobs must be a whole number >= 1, not {args.jobs}")
+        _check_jobs(args)
         timings = {}
         info = api.convert(args.input, args.output, in_place=args.in_place, rig=args.rig, hand=args.hand,
                            package=args.package, packages=args.packages, contacts=args.contacts,
@@ -204,8 +208,7 @@ def run(args) -> int:
             text += "\n" + "\n".join(f"  {k:<12} {v * 1000:8.1f} ms" for k, v in timings.items())
         _emit(args, info, text)
     elif cmd == "demo":
-        if args.jobs is not None and args.jobs < 1:
-            raise UsageError(f"--jobs must be a whole number >= 1, not {args.jobs}")
+        _check_jobs(args)
         info = api.demo(args.output, frames=args.frames, quiet=getattr(args, "quiet", False), jobs=args.jobs)
         _emit(args, info, info.get("table", ""))
     elif cmd == "copy":

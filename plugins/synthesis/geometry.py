@@ -675,11 +675,10 @@ def palm_push(rig: HandRig, pose, ref, sdf: ObjectSDF, part_tf, clearance: float
         bound[:], at[:] = -np.inf, 0.0
         # the first free push in steps of WAY_OUT_STEP (a push past a small part on the way would
         # free the palm too, on the far side of it), then bisected within that step
-        hi = next((s_ for s_ in np.arange(1, int(np.ceil(max_push / WAY_OUT_STEP)) + 1) * WAY_OUT_STEP
-                   if not inside(min(s_, max_push))), None)
+        steps = np.minimum(np.arange(1, int(np.ceil(max_push / WAY_OUT_STEP)) + 1) * WAY_OUT_STEP, max_push)
+        hi = next((float(s_) for s_ in steps if not inside(s_)), None)
         if hi is None:
             return np.asarray(pose, dtype=np.float64), 0.0
-        hi = min(float(hi), max_push)
         lo = max(hi - WAY_OUT_STEP, 0.0)
     for _ in range(14):
         mid = 0.5 * (lo + hi)
@@ -924,9 +923,9 @@ def retreat(rig: HandRig, poses, ref, penetration, part_tf, f: int, bump, inner,
     unit[:3] = RETREAT_DISTANCE * (wrist_matrix(poses[f], ref)[:3, 1] if direction is None else np.asarray(direction))
     unit[flex] = -RETREAT_OPEN * poses[f][flex]
     s_ = np.linspace(0.0, 1.0, steps + 1)[1:]
-    sub = np.asarray(inner) - lo
     if follow:
         return _retreat_following(poses, ref, penetration, part_tf, unit, s_, inner, lo, hi, tolerance, max_step)
+    sub = np.asarray(inner) - lo
     trials = np.repeat(poses[None], len(s_), axis=0)
     trials[:, lo:hi + 1] += s_[:, None, None] * bump[None, :, None] * unit[None, None]
     win = trials[:, lo:hi + 1][:, sub].reshape(-1, 26)
@@ -961,27 +960,27 @@ def _retreat_following(poses, ref, penetration, part_tf, unit, s_, inner, lo: in
     cand = poses[inner][None] + grid[:, None, None] * unit[None, None]
     dd = penetration.of_poses(cand.reshape(-1, 26), ref, np.repeat(tf[inner][None], len(grid), 0)
                               .reshape((-1,) + tf.shape[1:])).reshape(len(grid), len(inner))
+    # per frame: the smallest amount that clears it (the crossing, linearly between the grid
+    # points); where none does, the least deep one if it is worth it (a tenth of a millimetre or
+    # a fifth of the depth less), else none (no full retreat for nothing)
+    c = np.arange(len(inner))
+    ok = dd <= tolerance
+    j = np.argmax(ok, axis=0)
+    jp = np.maximum(j - 1, 0)
+    a0, a1 = dd[jp, c] - tolerance, dd[j, c] - tolerance
+    cross = np.where(j > 0, grid[jp] + (grid[j] - grid[jp]) * a0 / np.maximum(a0 - a1, 1e-12), 0.0)
+    b = np.argmin(np.round(dd, 5), axis=0)
+    worth = dd[0] - dd[b, c] >= np.maximum(1e-4, 0.2 * dd[0])
     need = np.zeros(hi - lo + 1)
-    for c, t in enumerate(inner - lo):
-        ok = np.flatnonzero(dd[:, c] <= tolerance)
-        if not len(ok):
-            # no amount clears this frame: the least deep one, if it is worth it (a tenth of a
-            # millimetre or a fifth of the depth less), else none (no full retreat for nothing)
-            b = int(np.argmin(np.round(dd[:, c], 5)))
-            if dd[0, c] - dd[b, c] >= max(1e-4, 0.2 * dd[0, c]):
-                need[t] = grid[b]
-        elif ok[0] > 0:   # the crossing, linearly between the grid points
-            j = int(ok[0])
-            a0, a1 = dd[j - 1, c] - tolerance, dd[j, c] - tolerance
-            need[t] = grid[j - 1] + (grid[j] - grid[j - 1]) * a0 / max(a0 - a1, 1e-12)
+    need[inner - lo] = np.where(ok.any(axis=0), cross, np.where(worth, grid[b], 0.0))
     need = np.maximum.accumulate(need)                   # once backed away, the hand stays
     rate = min(max_step / max(float(np.abs(unit[6:]).max()), 1e-12), max_step / RETREAT_OPEN)
-    amount = need.copy()
-    for t in range(len(amount) - 2, -1, -1):             # started early enough to be there in time
-        amount[t] = max(amount[t], amount[t + 1] - rate)
-    amount[0] = 0.0                                      # the key frame is left as it is
-    for t in range(1, len(amount)):                      # (from 0 at the key: no faster than the rate)
-        amount[t] = min(amount[t], amount[t - 1] + rate)
+    # started early enough to be there in time (amount[t] = max over s >= t of need[s] - rate (s - t)),
+    # then from 0 at the key frame, which is left as it is, no faster than the rate
+    ramp = rate * np.arange(len(need))
+    amount = np.maximum.accumulate((need - ramp)[::-1])[::-1] + ramp
+    amount[0] = 0.0
+    amount = np.minimum.accumulate(amount - ramp) + ramp
     trial = poses.copy()
     trial[lo:hi + 1] += amount[:, None] * unit[None]
     d2 = penetration.of_poses(trial[inner], ref, tf[inner])

@@ -191,12 +191,7 @@ def retarget(**options):
         out_rig = state.rig
         work = mirror_rig(out_rig) if out_rig.side == "left" else out_rig
         src = state.hand
-        plane = None
-        if out_rig.side == "left":
-            allp = [np.stack([k.pose for k in state.keys])] if state.keys else []
-            allp += [g.poses for g in state.segments] + [np.stack([g.theta1 for g in state.segments])] \
-                if state.segments else []
-            plane = mirror_plane(state, np.concatenate(allp) if allp else np.zeros((0, 26)))
+        plane = mirror_plane(state, _stack(state.keys, state.segments)) if out_rig.side == "left" else None
 
         def convert(poses):
             res = retarget_poses(poses, src, work, state.ref, opts["gn_iterations"])
@@ -216,10 +211,7 @@ def retarget(**options):
             return _refine_contacts(new, [(i, res[n]) for n, i in enumerate(contacts)], opts)
 
         def other_part():
-            blocks = [np.stack([keys[i].pose for i in others])] if others else []
-            blocks += [g.poses for g in state.segments] + [np.stack([g.theta1 for g in state.segments])] \
-                if state.segments else []
-            res = convert(np.concatenate(blocks)) if blocks else np.zeros((0, 26))
+            res = convert(_stack([keys[i] for i in others], state.segments))
             poses = _refine_others(new, [(i, res[n]) for n, i in enumerate(others)], opts)
             n = len(others)
             segs = []
@@ -232,21 +224,22 @@ def retarget(**options):
                 n += len(g.poses)
             return poses, segs, res[n:n + len(state.segments)], res[:len(others)]
 
-        parts = [contact_part, other_part] if contacts else [other_part]
-        done = map_blocks(lambda part: part(), parts)
-        (cposes, cinfo), (oposes, seg_poses, theta1, oconv) = done if contacts else (([], []), done[0])
+        # (no contacts: no part to fork for)
+        done = map_blocks(lambda part: part(), [contact_part, other_part] if contacts else [other_part])
+        cposes, cinfo = done[0] if contacts else ([], [])
+        oposes, seg_poses, theta1, oconv = done[-1]
         cposes, warnings = _finish_contacts(new, cposes, cinfo, opts)
-        conv = {}
+        corrections = {}
         for (i, x), info in zip(cposes, cinfo):
             keys[i] = replace(keys[i], pose=x, info={**keys[i].info, **info})
         for n, (i, x) in enumerate(oposes):
             keys[i] = replace(keys[i], pose=x)
-            conv[(keys[i].kind, round(keys[i].time, 9))] = keys[i].pose - oconv[n]
+            corrections[(keys[i].kind, round(keys[i].time, 9))] = keys[i].pose - oconv[n]
         segs = []
         for g, p, t1 in zip(state.segments, seg_poses, theta1):
             # a segment's replay gets the corrections of its end keys, blended linearly
-            d0 = conv.get(("transition_start", round(g.start, 9)), np.zeros(26))
-            d1 = conv.get(("transition_end", round(g.end, 9)), np.zeros(26))
+            d0 = corrections.get(("transition_start", round(g.start, 9)), np.zeros(26))
+            d1 = corrections.get(("transition_end", round(g.end, 9)), np.zeros(26))
             u = (g.times - g.start) / max(g.end - g.start, 1e-9)
             end_key = next((kk for kk in keys if kk.kind == "transition_end" and abs(kk.time - g.end) < 1e-9), None)
             segs.append(replace(g, poses=p + (1 - u)[:, None] * d0 + u[:, None] * d1,
@@ -255,6 +248,19 @@ def retarget(**options):
 
     retarget_pass.__name__ = "retarget"
     return retarget_pass
+
+
+def _stack(keys, segments) -> np.ndarray:
+    """(N, 26) the key poses, then every segment's replay, then every segment's end pose."""
+    blocks = [np.stack([k.pose for k in keys])] if keys else []
+    if segments:
+        blocks += [g.poses for g in segments] + [np.stack([g.theta1 for g in segments])]
+    return np.concatenate(blocks) if blocks else np.zeros((0, 26))
+
+
+def _group_at(track, t) -> tuple:
+    """The artist's contacts at time ``t`` (one, or the fingers of a pinch)."""
+    return tuple(c for c in track.contacts if abs(c.time - t) < 1e-9)
 
 
 def _refine_others(state: SynthState, items, opts) -> list:
@@ -291,7 +297,7 @@ def _refine_contacts(state: SynthState, items, opts):
         f = track.frame_at(k.time)
         if opts["depenetrate"] and sdf is not None:
             x, _push = geo.palm_push(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"])
-        group = tuple(c for c in track.contacts if abs(c.time - k.time) < 1e-9)
+        group = _group_at(track, k.time)
         fingers = tuple(c.finger for c in group)
         seeds = [x]
         if prev is not None and prev[2] == fingers and prev[0].info.get("state") == k.info.get("state"):
@@ -321,12 +327,12 @@ def _finish_contacts(state: SynthState, poses, infos, opts):
     def clear(n):
         i, x = poses[n]
         f = track.frame_at(state.keys[i].time)
-        keep = tuple(c.finger for c in track.contacts if abs(c.time - state.keys[i].time) < 1e-9)
+        keep = tuple(c.finger for c in _group_at(track, state.keys[i].time))
         return geo.finger_clear(rig, x, state.ref, sdf, track.part_tf[f], opts["clearance"], keep=keep)
 
     poses = [(i, x) for (i, _x), x in zip(poses, map_blocks(clear, range(len(poses))))]
     for (i, x), info in zip(poses, infos):
-        group = tuple(c for c in track.contacts if abs(c.time - state.keys[i].time) < 1e-9)
+        group = _group_at(track, state.keys[i].time)
         info = {**info, "wrist_move": 0.0}  # the wrist's excursion is checked by the keyposes pass
         if len(group) == 1:
             check_reach(group[0], info, opts, warnings, state.options.get("_path"))

@@ -11,7 +11,8 @@ import numpy as np
 __all__ = [
     "normalize", "multiply", "conjugate", "rotate", "slerp", "continuous", "from_matrix",
     "to_matrix", "from_axis_angle", "to_axis_angle", "angle_between", "mirror_x",
-    "xyzw_to_wxyz", "wxyz_to_xyzw", "compose", "decompose", "identity",
+    "xyzw_to_wxyz", "wxyz_to_xyzw", "compose", "decompose", "identity", "hat",
+    "rotvec_left_jacobian",
 ]
 
 _EPS = 1e-12
@@ -197,3 +198,28 @@ def decompose(m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     s[..., 0] = np.where(det < 0.0, -s[..., 0], s[..., 0])
     r = r / np.where(np.abs(s) > _EPS, s, 1.0)[..., None, :]
     return t, from_matrix(r), s
+
+
+def hat(v) -> np.ndarray:
+    """(..., 3, 3) cross-product matrices ``[v]x`` (``hat(v) @ u == cross(v, u)``)."""
+    v = np.asarray(v, dtype=np.float64)
+    K = np.zeros(v.shape[:-1] + (3, 3))
+    K[..., 0, 1], K[..., 0, 2], K[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    K[..., 1, 0], K[..., 2, 0], K[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return K
+
+
+def rotvec_left_jacobian(r) -> np.ndarray:
+    """(..., 3, 3) left Jacobian of SO(3) at rotation vectors ``r`` (..., 3): how the rotation
+    ``exp([r]x)`` turns as ``r`` changes, ``exp([r + d]x) = exp([J d]x) exp([r]x)`` to first
+    order, i.e. ``d exp([r]x) / d r_i = [J e_i]x exp([r]x)``:
+    ``J = I + (1 - cos t) / t^2 [r]x + (t - sin t) / t^3 [r]x^2`` with ``t = |r|`` (its series
+    near 0)."""
+    r = np.asarray(r, dtype=np.float64)
+    t = np.linalg.norm(r, axis=-1)[..., None, None]
+    K = hat(r)
+    small = t < 1e-4
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 0.5 - t ** 2 / 24.0, (1.0 - np.cos(ts)) / ts ** 2)
+    b = np.where(small, 1.0 / 6.0 - t ** 2 / 120.0, (ts - np.sin(ts)) / ts ** 3)
+    return np.eye(3) + a * K + b * (K @ K)

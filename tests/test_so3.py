@@ -62,3 +62,18 @@ def test_wxyz_order():
 def test_axis_angle_roundtrip():
     axis, angle = so3.to_axis_angle(so3.from_axis_angle([0, 1, 0], 1.25))
     assert np.allclose(axis, [0, 1, 0]) and np.isclose(angle, 1.25)
+
+
+def test_rotvec_left_jacobian_is_the_derivative_of_the_exponential_map():
+    # d exp([r]x) / d r_i == [J e_i]x exp([r]x), by central differences, near 0 (the series)
+    # and far from it
+    for r in ([0.3, -1.2, 2.0], [1e-6, 2e-6, 0.0], [0.0, 0.0, 0.0], [3.0, 0.1, 0.1]):
+        r = np.array(r)
+        J = so3.rotvec_left_jacobian(r)
+        R0 = Rotation.from_rotvec(r).as_matrix()
+        for i in range(3):
+            d = np.zeros(3)
+            d[i] = 1e-6
+            dR = (Rotation.from_rotvec(r + d).as_matrix() - Rotation.from_rotvec(r - d).as_matrix()) / 2e-6
+            assert np.allclose(dR, so3.hat(J[:, i]) @ R0, atol=1e-8)
+    assert np.array_equal(so3.hat([1.0, 2.0, 3.0]) @ np.array([4.0, 5.0, 6.0]), np.cross([1, 2, 3], [4, 5, 6]))

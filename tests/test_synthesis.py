@@ -221,6 +221,37 @@ def test_contact_key_pose_reaches_the_target_without_entering_a_box():
     assert info["penetration"] < 0.002
 
 
+@pytest.mark.parametrize("which", ["adult_right", "small_left", "demonstrator"])
+def test_point_jacobian_matches_central_differences(which):
+    # the pose solver's exact Jacobian: skinned vertices (or bone points of the skeleton-only
+    # demonstrator) and fingertip joints, against central differences of the forward
+    # kinematics, at a random pose inside the limits with an arbitrary reference rotation
+    from hoconv.package import load
+    from hoconv.rig import load_rig
+
+    rig = geo.demonstrator_rig(load(PACKAGE)) if which == "demonstrator" else load_rig(which)
+    rng = np.random.default_rng(3)
+    lo, hi = geo.dof_bounds(rig)
+    x = np.concatenate([rng.normal(0, 0.05, 3), rng.normal(0, 1, 3), rng.uniform(lo[6:], hi[6:])])
+    ref = geo.rotvec_to_matrix(rng.normal(0, 1, 3))
+    surf = geo.HandSurface(rig)
+    sel = np.arange(0, len(surf.radius), 5)
+    jw = geo.joint_world(rig, x[None], ref)[0]
+    X, W = surf.shares(jw, sel)
+    assert np.allclose(X.sum(0).T, surf.points(jw[None], sel)[0], atol=1e-12)
+    XX = np.repeat(x[None], 52, axis=0)
+    XX[np.arange(26), np.arange(26)] += 1e-6
+    XX[26 + np.arange(26), np.arange(26)] -= 1e-6
+    jws = geo.joint_world(rig, XX, ref)
+    P = surf.points(jws, sel)
+    fd = np.swapaxes((P[:26] - P[26:]) / 2e-6, 1, 2)
+    assert np.allclose(geo.point_jacobian(rig, x, ref, jw, X, W), fd, atol=1e-8)
+    tips = np.array([JOINT_INDEX["thumb_tip"], JOINT_INDEX["index_tip"], JOINT_INDEX["little_tip"]])
+    T = jws[:, tips][..., :3, 3]
+    fd = np.swapaxes((T[:26] - T[26:]) / 2e-6, 1, 2)
+    assert np.allclose(geo.point_jacobian(rig, x, ref, jw, *geo.joint_shares(jw, tips)), fd, atol=1e-8)
+
+
 def test_closest_points_on_triangles_match_a_reference_in_every_region():
     import trimesh.triangles
     rng = np.random.default_rng(3)

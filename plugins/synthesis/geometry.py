@@ -96,6 +96,19 @@ class _Kinematics:
         self.d2 = np.array([b[1] if len(b) > 1 else n for b in self.by_joint])
         self.one = np.array([j for j, b in enumerate(self.by_joint) if len(b) == 1], dtype=np.int64)
         self.two = np.array([j for j, b in enumerate(self.by_joint) if len(b) == 2], dtype=np.int64)
+        # for :func:`dof_axes`: each DOF's joint, the DOFs after it on that joint (applied after
+        # it in the local rotation), and which joints it moves (its joint and every descendant)
+        self.dof_joint = np.array([JOINT_INDEX[d.joint] for d in rig.dofs], dtype=np.int64)
+        self.after = [b[b.index(k) + 1:] for k, d in enumerate(rig.dofs) for b in [self.by_joint[JOINT_INDEX[d.joint]]]]
+        moves = np.zeros((n, 26))
+        for k, j in enumerate(self.dof_joint):
+            for c in range(26):
+                a = c
+                while a >= 0 and a != j:
+                    a = PARENTS[a]
+                moves[k, c] = float(a == j)
+        self.moves = moves
+        self.next_dof = np.array([b[0] if b else -1 for b in self.after], dtype=np.int64)
 
 
 _KIN: dict = {}
@@ -185,6 +198,83 @@ def joint_world(rig: HandRig, poses, ref) -> np.ndarray:
     return out
 
 
+def dof_axes(rig: HandRig, pose, jw) -> tuple[np.ndarray, np.ndarray]:
+    """(axes (D, 3) unit, origins (D, 3)) of the finger DOFs in the object's frame at one pose
+    (26,) with joint transforms ``jw`` (26, 4, 4): turning DOF k by ``dq`` turns every joint it
+    moves (``_kin(rig).moves``) by ``dq`` about that axis through that origin. With the local
+    rotation ``rest R(a_0 q_0) R(a_1 q_1) ...`` of a joint of world rotation ``R_j``, DOF i's
+    axis is ``R_j (R(a_(i+1) q_(i+1)) ...)^T a_i`` and its origin the joint's position."""
+    kin = _kin(rig)
+    R = jw[:, :3, :3]
+    a = kin.axes
+    if any(kin.after):
+        D = _axis_rotations(kin.axes, np.asarray(pose, dtype=np.float64)[None, 6:6 + len(kin.axes)])[0]
+        if kin.simple:   # at most one DOF after each: a_k <- R(a_next q_next)^T a_k at once
+            nxt = kin.next_dof
+            has = nxt >= 0
+            a = a.copy()
+            a[has] = np.einsum("kji,kj->ki", D[nxt[has]], a[has])
+        else:
+            a = a.copy()
+            for k, after in enumerate(kin.after):
+                for i in reversed(after):
+                    a[k] = D[i].T @ a[k]
+    return np.einsum("kij,kj->ki", R[kin.dof_joint], a), jw[kin.dof_joint, :3, 3]
+
+
+def pose_axes(rig: HandRig, pose, ref, jw) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(wrist axes (3, 3), DOF axes (D, 3), DOF origins (D, 3)), object frame, at one pose: the
+    axis about which the whole hand turns (through the wrist) as each wrist rotation value grows
+    (the world rotation is ``ref exp([r]x)``: row i is ``ref J_l(r) e_i``,
+    :func:`so3.rotvec_left_jacobian`), and :func:`dof_axes`."""
+    wax = (np.asarray(ref, dtype=np.float64) @ so3.rotvec_left_jacobian(np.asarray(pose, np.float64)[3:6])).T
+    axes, origins = dof_axes(rig, pose, jw) if len(rig.dofs) else (np.zeros((0, 3)), np.zeros((0, 3)))
+    return wax, axes, origins
+
+
+def point_jacobian(rig: HandRig, pose, ref, jw, X, W) -> np.ndarray:
+    """(26, 3, P) derivatives of points ``p = sum_j X_j`` (coordinates first) with respect to the
+    26 pose values at ``pose`` (joint transforms ``jw`` (26, 4, 4), reference rotation ``ref``),
+    where ``X`` (26, 3, P) is each joint's weighted share of each point (object frame; for a
+    skinned vertex ``w_j M_j ibind_j v``) and ``W`` (26, P) its weight: wrist translation, wrist
+    rotation vector (:func:`pose_axes`, through the wrist), finger DOFs (:func:`dof_axes`: a DOF
+    turns the shares of the joints it moves). Exact (the linearisation a finite difference
+    approximates). Coordinates first: every product runs along the points."""
+    kin = _kin(rig)
+    X = np.asarray(X, dtype=np.float64)
+    W = np.asarray(W, dtype=np.float64)
+    P = X.shape[2]
+    nd = len(kin.axes)
+    out = np.zeros((6 + nd, 3, P))
+    ws = W.sum(0)
+    out[0, 0] = out[1, 1] = out[2, 2] = ws
+    wax, axes, origins = pose_axes(rig, pose, ref, jw)
+    rel = X.sum(0) - jw[JOINT_INDEX["wrist"], :3, 3][:, None] * ws               # (3, P)
+    out[3:6] = _cross_first(wax[:, :, None], rel[None])
+    if nd:
+        S = (kin.moves @ X.reshape(26, -1)).reshape(nd, 3, P)                    # what each DOF turns
+        out[6:] = _cross_first(axes[:, :, None], S - origins[:, :, None] * (kin.moves @ W)[:, None, :])
+    return out
+
+
+def _cross_first(a, b) -> np.ndarray:
+    """Cross products of broadcast (..., 3, N) arrays (coordinates on the second-last axis)."""
+    return np.stack([a[..., 1, :] * b[..., 2, :] - a[..., 2, :] * b[..., 1, :],
+                     a[..., 2, :] * b[..., 0, :] - a[..., 0, :] * b[..., 2, :],
+                     a[..., 0, :] * b[..., 1, :] - a[..., 1, :] * b[..., 0, :]], axis=-2)
+
+
+def joint_shares(jw, joints) -> tuple[np.ndarray, np.ndarray]:
+    """(X (26, 3, N), W (26, N)) of joint positions (``joints`` (N,) indices) for
+    :func:`point_jacobian`."""
+    joints = np.asarray(joints, dtype=np.int64)
+    X = np.zeros((26, 3, len(joints)))
+    W = np.zeros((26, len(joints)))
+    X[joints, :, np.arange(len(joints))] = np.asarray(jw)[joints, :3, 3]
+    W[joints, np.arange(len(joints))] = 1.0
+    return X, W
+
+
 def demonstrator_rig(package) -> HandRig:
     """The demonstrator's tracking skeleton as a HandRig (no skin) from a package."""
     from hoconv.hand import Dof
@@ -227,6 +317,9 @@ class HandSurface:
             self.ibind = rig.inverse_binds()
             self.radius = np.zeros(len(idx))
             self.joint = self.j[np.arange(len(idx)), np.argmax(self.w, axis=1)]
+            self.dense = np.zeros((len(idx), 26))                # (P, 26) every joint's weight
+            np.add.at(self.dense, (np.repeat(np.arange(len(idx)), self.j.shape[1]), self.j.reshape(-1)),
+                      self.w.reshape(-1))
             self.kind = "skin"
         else:
             radii = (rig.meta or {}).get("segment_radius") or {}
@@ -246,6 +339,25 @@ class HandSurface:
             self.radius = np.array(rad)
             self.joint = np.array(jnt)
             self.kind = "bones"
+
+    def shares(self, jw, sel=None) -> tuple[np.ndarray, np.ndarray]:
+        """(X (26, 3, P), W (26, P)) of one pose's joint transforms ``jw`` (26, 4, 4): each
+        joint's weighted share of each point (coordinates first) and its weight
+        (``points == X.sum(0).T`` to rounding), for :func:`point_jacobian`."""
+        jw = np.asarray(jw)
+        sel = slice(None) if sel is None else sel
+        if self.kind == "skin":
+            Wd = self.dense[sel].T                              # (26, P)
+            m = (jw @ self.ibind)[:, :3, :]                     # (26, 3, 4)
+            V = m[:, :, :3] @ self.v[sel].T + m[:, :, 3, None]  # (26, 3, P)
+            return Wd[:, None, :] * V, Wd
+        pairs, s = self.pairs[sel], self.s[sel]
+        n = len(pairs)
+        W = np.zeros((26, n))
+        i = np.arange(n)
+        np.add.at(W, (pairs[:, 0], i), 1.0 - s)
+        np.add.at(W, (pairs[:, 1], i), s)
+        return W[:, None, :] * np.asarray(jw)[:, :3, 3, None], W
 
     def points(self, jw, sel=None) -> np.ndarray:
         jw = np.asarray(jw)
@@ -491,7 +603,7 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
                clearance: float = 0.0002, free=None, iters: int = 15, tip_weight: float = 300.0,
                pen_weight: float = 300.0, exclude_from_pen=(), near: float = 0.012, normals: dict | None = None,
                normal_weight: float = 1.0) -> tuple[np.ndarray, dict]:
-    """Levenberg-Marquardt on the 26-vector (batched finite-difference Jacobian, limits by
+    """Levenberg-Marquardt on the 26-vector (exact Jacobian, :func:`point_jacobian`; limits by
     projection). Residuals: fingertip joints on their targets (``tips`` {joint index: point in
     the object's frame}), closeness to ``prior`` (26,) with ``prior_weight`` (26,), and no hand
     surface point inside the object (depth + ``clearance``), and with ``normals`` {tip joint:
@@ -530,45 +642,52 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
         nl = nl / np.maximum(np.linalg.norm(nl, axis=1, keepdims=True), 1e-30)
 
     rad = surface.radius[sel] if use_pen else None
-
-    def smooth_part(X):
-        """The residuals without the object (rows of X) and the selected surface points."""
-        jw = joint_world(rig, X, ref)
-        parts = [((X - prior) * pw)]
-        if len(tj):
-            parts.append((tip_weight * (jw[:, tj][..., :3, 3] - tt)).reshape(len(X), -1))
-        if len(nj):
-            n = np.einsum("nkij,kj->nki", jw[:, nj, :3, :3], nl)
-            parts.append((normal_weight * (n + nt)).reshape(len(X), -1))
-        return np.concatenate(parts, axis=1), (surface.points(jw, sel) if use_pen else None)
+    J_prior = np.diag(pw)[:, fidx]
 
     def evaluate(xx):
-        """(residual vector, penetration gradient rows or None) at one pose."""
-        base, P = smooth_part(xx[None])
+        """(residual vector, (joint transforms, penetration rows' activity and gradient or
+        None)) at one pose."""
+        jw = joint_world(rig, xx[None], ref)
+        parts = [(xx - prior) * pw]
+        if len(tj):
+            parts.append((tip_weight * (jw[0, tj, :3, 3] - tt)).reshape(-1))
+        if len(nj):
+            parts.append((normal_weight * (np.einsum("kij,kj->ki", jw[0, nj, :3, :3], nl) + nt)).reshape(-1))
         if not use_pen:
-            return base[0], None
-        d, grad = sdf.sd_grad(P[0], part_tf, margin=0.02)
+            return np.concatenate(parts), (jw[0], None)
+        d, grad = sdf.sd_grad(surface.points(jw, sel)[0], part_tf, margin=0.02)
         depth = clearance + rad - d
         act = depth > 0.0
-        return np.concatenate([base[0], pen_weight * np.where(act, depth, 0.0)]), (act, grad)
+        return np.concatenate(parts + [pen_weight * np.where(act, depth, 0.0)]), (jw[0], (act, grad))
 
-    # Gauss-Newton / Levenberg-Marquardt: finite differences for the kinematics, the object's
-    # distance linearised at the current pose (its exact gradient), so a Jacobian costs one
-    # batched forward kinematics and no distance queries
+    def jacobian(xx, lin):
+        """(m, nfree) Jacobian of :func:`evaluate`'s residuals at ``xx``: the kinematics exactly
+        (:func:`point_jacobian`), the object's distance linearised at the pose (its gradient)."""
+        jw, pen = lin
+        rows = [J_prior]
+        if len(tj):
+            Jt = point_jacobian(rig, xx, ref, jw, *joint_shares(jw, tj))[fidx]        # (nfree, 3, nt)
+            rows.append(tip_weight * np.swapaxes(Jt, 1, 2).reshape(len(fidx), -1).T)
+        if len(nj):
+            n = np.einsum("kij,kj->ik", jw[nj, :3, :3], nl)                          # (3, nn)
+            wax, axes, _o = pose_axes(rig, xx, ref, jw)
+            dn = np.zeros((26, 3, len(nj)))
+            dn[3:6] = _cross_first(wax[:, :, None], n[None])
+            dn[6:] = _kin(rig).moves[:, None, nj] * _cross_first(axes[:, :, None], n[None])
+            rows.append(normal_weight * np.swapaxes(dn[fidx], 1, 2).reshape(len(fidx), -1).T)
+        if use_pen:
+            act, grad = pen
+            dP = point_jacobian(rig, xx, ref, jw, *surface.shares(jw, sel))[fidx]    # (nfree, 3, npts)
+            rows.append((-pen_weight * act[None] * np.einsum("fip,pi->fp", dP, grad)).T)
+        return np.concatenate(rows, axis=0)
+
+    # Gauss-Newton / Levenberg-Marquardt: the kinematics' exact Jacobian, the object's distance
+    # linearised at the current pose (its exact gradient), so a Jacobian costs no distance query
     lam = 1e-3
-    eps = 1e-5
     r, lin = evaluate(x)
     cost = float(r @ r)
     for _ in range(iters):
-        X = np.repeat(x[None], 1 + len(fidx), axis=0)
-        X[np.arange(1, len(fidx) + 1), fidx] += eps
-        B, P = smooth_part(X)
-        J = (B[1:] - B[0]).T / eps  # (m, nfree)
-        if use_pen:
-            act, grad = lin
-            dP = (P[1:] - P[0]) / eps  # (nfree, npts, 3)
-            Jp = -pen_weight * act[None] * np.einsum("fpi,pi->fp", dP, grad)
-            J = np.concatenate([J, Jp.T], axis=0)
+        J = jacobian(x, lin)
         g = J.T @ r
         H = J.T @ J
         improved = False
@@ -589,7 +708,7 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
             lam *= 10.0
         if not improved or done:
             break
-    jw = joint_world(rig, x[None], ref)[0]
+    jw = lin[0]
     info = {"tip_error": float(np.max(np.linalg.norm(jw[tj, :3, 3] - tt, axis=1))) if len(tj) else 0.0,
             "penetration": 0.0, "cost": cost}
     if sdf is not None and surface is not None:

@@ -499,27 +499,46 @@ class ObjectSDF:
 
     def _query(self, k: int, local, inside=None) -> tuple[np.ndarray, np.ndarray]:
         """(signed distance (N,), its gradient (N, 3)) of points (N, 3) in part ``k``'s frame
-        (``inside`` (N,) bool: their side, when the caller knows it already).
+        (``inside`` (N,) bool: their side, when the caller knows it already); see
+        :meth:`_queries`."""
+        return self._queries([(k, local, inside)])[0]
+
+    def _queries(self, items) -> list[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`_query` of several ``(part k, points (N, 3) in its frame, inside or None)`` at
+        once.
 
         open3d finds the closest triangle and the side (ray parity, ``compute_occupancy``, 3
         rays); the closest point on that triangle is then computed again in float64: open3d's own
         float32 closest point (and ``compute_signed_distance``) is off by up to ~2 um on large
         triangles, noise that stalled the pose solver at different points for the same animation
         read from glTF or USD. The gradient is the unit direction from the closest surface point
-        (the face normal when the point lies on the surface)."""
+        (the face normal when the point lies on the surface). The float64 closest points of all
+        the items are one call (row by row the same numbers; its cost is mostly per call)."""
         o3 = self._o3d
-        sc = self.scenes[k]
-        q = o3.core.Tensor(np.ascontiguousarray(local, dtype=np.float32))
-        if inside is None:
-            inside = sc.compute_occupancy(q, nthreads=query_threads(), nsamples=3).numpy() > 0.5
-        sign = np.where(inside, -1.0, 1.0)
-        cp = sc.compute_closest_points(q, nthreads=query_threads())
-        c = closest_on_triangles(self.triangles[k][cp["primitive_ids"].numpy().astype(np.int64)], local)
-        v = local - c
-        dist = np.linalg.norm(v, axis=1)
-        fn = cp["primitive_normals"].numpy().astype(np.float64)
-        grad = np.where((dist > 1e-9)[:, None], v / np.maximum(dist, 1e-30)[:, None] * sign[:, None], fn)
-        return sign * dist, grad
+        sides, tris, normals, locals_ = [], [], [], []
+        for k, local, inside in items:
+            sc = self.scenes[k]
+            q = o3.core.Tensor(np.ascontiguousarray(local, dtype=np.float32))
+            if inside is None:
+                inside = sc.compute_occupancy(q, nthreads=query_threads(), nsamples=3).numpy() > 0.5
+            cp = sc.compute_closest_points(q, nthreads=query_threads())
+            sides.append(np.where(inside, -1.0, 1.0))
+            tris.append(self.triangles[k][cp["primitive_ids"].numpy().astype(np.int64)])
+            normals.append(cp["primitive_normals"].numpy().astype(np.float64))
+            locals_.append(np.asarray(local, dtype=np.float64))
+        if not items:
+            return []
+        allc = closest_on_triangles(np.concatenate(tris), np.concatenate(locals_)) if len(items) > 1 \
+            else closest_on_triangles(tris[0], locals_[0])
+        out, at = [], 0
+        for sign, fn, local in zip(sides, normals, locals_):
+            c = allc[at:at + len(local)]
+            at += len(local)
+            v = local - c
+            dist = np.linalg.norm(v, axis=1)
+            grad = np.where((dist > 1e-9)[:, None], v / np.maximum(dist, 1e-30)[:, None] * sign[:, None], fn)
+            out.append((sign * dist, grad))
+        return out
 
     def depth_inside(self, k: int, local) -> np.ndarray:
         """(N,) how deep points (N, 3) in part ``k``'s frame lie inside it (0 outside): the side
@@ -558,22 +577,26 @@ class ObjectSDF:
         pts = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = np.full(len(pts), np.inf if margin is None else float(margin))
         grad = np.zeros((len(pts), 3)) if with_grad else None
+        part_tf = np.asarray(part_tf, dtype=np.float64)
+        invs = np.linalg.inv(part_tf[:len(self.scenes)])
+        items, where = [], []
         for k in range(len(self.scenes)):
-            inv = np.linalg.inv(part_tf[k])
+            inv = invs[k]
             local = pts @ inv[:3, :3].T + inv[:3, 3]
             if margin is None:
                 near = np.arange(len(pts))
             else:
                 lo, hi = self.bounds[k]
                 near = np.flatnonzero(np.all((local > lo - margin) & (local < hi + margin), axis=1))
-            if not len(near):
-                continue
-            d, gl = self._query(k, local[near])
+            if len(near):
+                items.append((k, local[near], None))
+                where.append(near)
+        for (k, _l, _i), near, (d, gl) in zip(items, where, self._queries(items)):
             better = d < out[near]
             idx = near[better]
             out[idx] = d[better]
             if with_grad:
-                grad[idx] = gl[better] @ np.asarray(part_tf[k])[:3, :3].T
+                grad[idx] = gl[better] @ part_tf[k][:3, :3].T
         return out, grad
 
 

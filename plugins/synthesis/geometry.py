@@ -666,6 +666,11 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
 
     rad = surface.radius[sel] if use_pen else None
     J_prior = np.diag(pw)[:, fidx]
+    # a lower bound of every selected point's signed distance at the current pose: exact where it
+    # was queried, else an earlier one less how far the point has moved since (the distance is
+    # 1-Lipschitz). A trial pose queries only the points that bound allows to be inside the
+    # clearance: the others' rows are exactly 0 either way, so the solve is the same, cheaper
+    bound = {"P": P0[sel], "low": d0[sel] + rad} if use_pen else None
 
     def evaluate(xx):
         """(residual vector, (joint transforms, penetration rows' activity and gradient or
@@ -678,15 +683,20 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
             parts.append((normal_weight * (np.einsum("kij,kj->ki", jw[0, nj, :3, :3], nl) + nt)).reshape(-1))
         if not use_pen:
             return np.concatenate(parts), (jw[0], None)
-        d, grad = sdf.sd_grad(surface.points(jw, sel)[0], part_tf, margin=0.02)
+        P = surface.points(jw, sel)[0]
+        d = bound["low"] - np.linalg.norm(P - bound["P"], axis=1)
+        grad = np.zeros((len(P), 3))
+        need = np.flatnonzero(d <= clearance + rad + 1e-9)
+        if len(need):
+            d[need], grad[need] = sdf.sd_grad(P[need], part_tf, margin=0.02)
         depth = clearance + rad - d
         act = depth > 0.0
-        return np.concatenate(parts + [pen_weight * np.where(act, depth, 0.0)]), (jw[0], (act, grad))
+        return np.concatenate(parts + [pen_weight * np.where(act, depth, 0.0)]), (jw[0], (act, grad), (P, d))
 
     def jacobian(xx, lin):
         """(m, nfree) Jacobian of :func:`evaluate`'s residuals at ``xx``: the kinematics exactly
         (:func:`point_jacobian`), the object's distance linearised at the pose (its gradient)."""
-        jw, pen = lin
+        jw, pen = lin[:2]
         rows = [J_prior]
         if len(tj):
             Jt = point_jacobian(rig, xx, ref, jw, *joint_shares(jw, tj))[fidx]        # (nfree, 3, nt)
@@ -724,6 +734,8 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
             cn = float(rn @ rn)
             if cn < cost:
                 x, r, lin, improved = xn, rn, linn, True
+                if use_pen:
+                    bound["P"], bound["low"] = lin[2]
                 lam = max(lam * 0.3, 1e-7)
                 done = cost - cn < 1e-4 * max(cost, 1e-30) or np.max(np.abs(step)) < 1e-7
                 cost = cn

@@ -193,3 +193,40 @@ def test_penetration_is_the_same_on_one_or_several_workers(monkeypatch):
     jw = geo.joint_world(rig, P[::13], np.eye(3))
     want = [max(0.0, -float(sdf.sd(rig.skin(jw[i]), tf[0]).min())) for i in range(len(jw))]
     np.testing.assert_allclose(d[::13], want, atol=1e-6)
+
+
+def test_open3d_is_loaded_without_a_thread_pool_to_lose_in_a_fork():
+    # oneTBB's worker threads do not survive a fork (a worker could wait for one forever):
+    # hoconv.o3d loads open3d with its pool sized on one CPU, so queries on every core
+    # (nthreads=0) start no thread, and a forked child's queries finish; the loading thread gets
+    # its CPUs back
+    import subprocess
+    import sys
+
+    code = """
+import os, numpy as np
+from hoconv import o3d
+n0 = len(os.listdir('/proc/self/task'))
+a0 = os.sched_getaffinity(0)
+m = o3d.core()
+sc = m.t.geometry.RaycastingScene()
+rng = np.random.default_rng(0)
+sc.add_triangles(m.core.Tensor(rng.random((300, 3)).astype(np.float32)),
+                 m.core.Tensor(rng.integers(0, 300, (500, 3)).astype(np.uint32)))
+q = m.core.Tensor(rng.random((20000, 3)).astype(np.float32))
+for _ in range(3):
+    sc.compute_occupancy(q, nthreads=0, nsamples=3)
+    sc.compute_closest_points(q, nthreads=0)
+n1 = len(os.listdir('/proc/self/task'))
+pids = []
+for _ in range(4):
+    pid = os.fork()
+    if pid == 0:
+        sc.compute_occupancy(q, nthreads=0, nsamples=3)
+        m.core.Tensor(np.zeros((1 << 16, 3), np.float32)).to(m.core.float64)
+        os._exit(0)
+    pids.append(pid)
+print(n0, n1, all(os.waitpid(p, 0)[1] == 0 for p in pids), os.sched_getaffinity(0) == a0)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True).stdout.split()
+    assert out[0] == out[1] and out[2] == "True" and out[3] == "True"   # (and its CPUs given back)

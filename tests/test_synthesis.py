@@ -322,3 +322,25 @@ def test_default_pass_order_and_a_registered_third_party_pass_runs_in_order():
         with pytest.raises(Exception, match="unknown pass"):
             pass_order("keyposes,nope")
     assert calls == []  # not run by pass_order alone; see test_synthesis_convert for a run
+
+
+def test_a_correction_that_would_pop_is_applied_as_far_as_the_steps_allow():
+    # clear_interval's fallback: the largest fraction of a retreat that makes no DOF's largest
+    # per-frame step grow (beyond its own or 0.06 rad, give or take 0.01)
+    T = 21
+    poses = np.zeros((T, 26))
+    poses[:, 6] = np.linspace(0.0, 1.0, T)            # 0.05 rad a frame
+    trial = poses.copy()
+    trial[10:, 7] = 0.4                                # a 0.4 rad jump at frame 10
+
+    class Depth:
+        def of_poses(self, p, ref, tf):
+            return np.maximum(0.0, 0.01 - np.asarray(p)[:, 7] * 0.01)
+
+    out, d = geo._partial(poses, trial, Depth(), np.eye(3), np.zeros((T, 1, 4, 4)), np.arange(1, T - 1), 0, T - 1)
+    jump = out[10, 7] - out[9, 7]
+    assert geo._steps_kept(poses, out, 0, T - 1) and 0.07 - 0.4 / 2 ** 8 <= jump <= 0.07   # (8 halvings)
+    assert np.allclose(out, poses + (jump / 0.4) * (trial - poses)) and np.allclose(d, Depth().of_poses(out[1:T - 1], None, None))
+    # a correction of which even 1/256 pops: none
+    wild = poses + 1e3 * (trial - poses) * (np.arange(T) % 2)[:, None]
+    assert geo._partial(poses, wild, Depth(), np.eye(3), np.zeros((T, 1, 4, 4)), np.arange(1, T - 1), 0, T - 1) == (None, None)

@@ -618,7 +618,9 @@ def _rot_deg(A, B) -> float:
 # -- fusion --------------------------------------------------------------------------------------
 def fuse_state(cap, frames, poses, masks, obj: DeclaredObject, *, voxel: float = 0.002) -> tuple[np.ndarray, np.ndarray]:
     """TSDF fusion of ``frames`` (depth restricted to ``masks``) in the object frame; (V, 3), (F, 3)."""
-    import open3d as o3d
+    from hoconv import o3d as _o3d
+
+    o3d = _o3d.full()
     L = 2.2 * obj.radius + 0.02
     res = int(np.ceil(L / voxel))
     centre = obj.rigid_pts.mean(0)

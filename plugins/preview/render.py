@@ -464,8 +464,9 @@ def render_frames(frames, camera, size, *, n_frames: int | None = None, backgrou
     Returns a list of (h, w, 3) uint8 sRGB images, or of ``(image, depth)`` pairs with
     ``return_depth`` (depth: (h, w) float32 camera-z distance, ``inf`` where nothing was hit).
     """
-    import open3d as o3d
+    from hoconv import o3d as _o3d
 
+    o3d = _o3d.full()
     if callable(frames):
         if n_frames is None:
             raise ValueError("render_frames: pass n_frames with a callable")

@@ -2,11 +2,13 @@
 from __future__ import annotations
 
 import numpy as np
-import open3d as o3d
 
+from hoconv import o3d as _o3d
 from hoconv.hand import FINGERS, JOINT_INDEX, finger_chain
 
 from .demonstrator import Demonstrator, FingerChain, finger_dofs
+
+o3d = _o3d.full()  # (loaded so that hoconv can still fork: hoconv.o3d)
 
 
 class ObjectSDF:

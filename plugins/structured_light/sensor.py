@@ -37,9 +37,11 @@ import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
-import open3d as o3d
 
+from hoconv import o3d as _o3d
 from hoconv.errors import UsageError
+
+o3d = _o3d.full()  # (loaded so that hoconv can still fork: hoconv.o3d)
 
 LABEL_BACKGROUND, LABEL_HAND, LABEL_OBJECT, LABEL_PROP = 0, 1, 2, 3
 

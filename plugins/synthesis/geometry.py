@@ -387,44 +387,11 @@ def skin_all(rig: HandRig, jw, chunk: int = 16) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # object signed distance
 # ---------------------------------------------------------------------------------------------
-_O3D = None
-
-
 def open3d_core():
-    """open3d's compiled module (``RaycastingScene``, ``Tensor``) without the package's Python
-    ``__init__``: that one also imports the visualisation stack (dash, plotly, IPython; ~0.5 s of
-    the ~0.85 s import). The extension is registered as ``open3d.pybind`` so a later full
-    ``import open3d`` reuses it; any problem falls back to the plain import."""
-    global _O3D
-    if _O3D is not None:
-        return _O3D
-    import sys
-    mod = sys.modules.get("open3d.pybind")
-    if mod is None and "open3d" not in sys.modules:
-        try:
-            import importlib.machinery
-            import importlib.util
-            import os
+    """open3d's compiled module (:func:`hoconv.o3d.core`: loaded so that workers can fork)."""
+    from hoconv import o3d
 
-            spec = importlib.util.find_spec("open3d")
-            where = list(spec.submodule_search_locations or []) if spec else []
-            files = sorted(f for f in (os.listdir(where[0]) if where else [])
-                           if f.startswith("pybind.") and f.endswith(importlib.machinery.EXTENSION_SUFFIXES[0]))
-            if files and not os.path.isdir(os.path.join(where[0], "cuda")):
-                path = os.path.join(where[0], files[0])
-                loader = importlib.machinery.ExtensionFileLoader("open3d.pybind", path)
-                mspec = importlib.util.spec_from_file_location("open3d.pybind", path, loader=loader)
-                os.environ.setdefault("TCM_ENABLE", "1")  # as open3d/__init__ does
-                mod = importlib.util.module_from_spec(mspec)
-                sys.modules["open3d.pybind"] = mod
-                loader.exec_module(mod)
-        except Exception:  # noqa: BLE001 - the ordinary import below
-            sys.modules.pop("open3d.pybind", None)
-            mod = None
-    if mod is None or not hasattr(mod, "t"):
-        import open3d as mod
-    _O3D = mod
-    return mod
+    return o3d.core()
 
 
 def query_threads() -> int:
@@ -944,7 +911,8 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
     failed local correction falls back to a :func:`retreat` (the hand backed away from the
     object's centre, fingers relaxed, over the run; with ``open_end`` following the part frame by
     frame from ``lo`` and held to the last frame: a part that closes onto a frozen hand with no
-    observed transition)."""
+    observed transition; with ``keep_steps``, a retreat that would make a step grow is applied as
+    far as the steps allow)."""
     poses = np.array(poses, dtype=np.float64)
     if sdf is None or penetration is None or hi - lo < 2 or not len(rig.vertices):
         return poses
@@ -1016,13 +984,44 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
             # the local corrections fail (the hand sweeps through a part on its way between two
             # keys, or a part closes onto a frozen hand): the hand retreats, eased in and out over
             # the run like the others (lift off, travel, descend onto the next key)
+            away = _away(sdf, poses[f], part_tf[f])
             trial, d2 = retreat(rig, poses, ref, penetration, part_tf, f, bump, inner, lo, hi, tolerance,
-                                direction=_away(sdf, poses[f], part_tf[f]), follow=open_end)
+                                direction=away, follow=open_end)
+            if trial is not None and not open_end and keep_steps and not _accept(poses, trial, depth, d2, lo, hi, True) \
+                    and _accept(poses, trial, depth, d2, lo, hi, False):
+                # it clears, but makes a step grow (a quick observed transition): as much of it as
+                # keeps every step (bisected on the fraction; the steps grow with it)
+                trial, d2 = _partial(poses, trial, penetration, ref, part_tf, inner, lo, hi)
             if trial is None or not _accept(poses, trial, depth, d2, lo, hi, keep_steps) \
                     or not _no_new_pop(poses, trial, lo, hi):
                 break
         poses, depth = trial, d2
     return poses
+
+
+def _steps_kept(poses, trial, lo, hi) -> bool:
+    """:func:`_accept`'s step test: no DOF's largest per-frame change over ``lo..hi`` grows
+    beyond its own or 0.06 rad, give or take 0.01."""
+    s0 = np.abs(np.diff(poses[lo:hi + 1], axis=0)).max(axis=0)
+    s1 = np.abs(np.diff(trial[lo:hi + 1], axis=0)).max(axis=0)
+    return not np.any(s1 > np.maximum(s0, 0.06) + 0.01)
+
+
+def _partial(poses, trial, penetration, ref, part_tf, inner, lo: int, hi: int, rounds: int = 8):
+    """The largest fraction (bisected, ``rounds`` halvings) of the correction ``trial - poses``
+    that passes :func:`_steps_kept`, and its depth of ``inner``; (None, None) if none does."""
+    delta = trial - poses
+    a, b = 0.0, 1.0
+    for _ in range(rounds):
+        m = 0.5 * (a + b)
+        if _steps_kept(poses, poses + m * delta, lo, hi):
+            a = m
+        else:
+            b = m
+    if a <= 0.0:
+        return None, None
+    out = poses + a * delta
+    return out, penetration.of_poses(out[inner], ref, np.asarray(part_tf)[inner])
 
 
 def _no_new_pop(poses, trial, lo, hi) -> bool:
@@ -1039,11 +1038,8 @@ def _accept(poses, trial, depth, d2, lo, hi, keep_steps) -> bool:
     """A correction is kept if it lowers the summed depth by 10 % without raising the largest one
     (and with ``keep_steps`` without any DOF's largest per-frame change growing beyond its own or
     0.07 rad: up to ~4 degrees a frame is no pop)."""
-    if keep_steps:
-        s0 = np.abs(np.diff(poses[lo:hi + 1], axis=0)).max(axis=0)
-        s1 = np.abs(np.diff(trial[lo:hi + 1], axis=0)).max(axis=0)
-        if np.any(s1 > np.maximum(s0, 0.06) + 0.01):
-            return False
+    if keep_steps and not _steps_kept(poses, trial, lo, hi):
+        return False
     return not (d2.sum() > 0.9 * depth.sum() or d2.max() > depth.max() + 1e-4)
 
 

@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
+CLI_RUNS = 5          # fresh-process runs of the phone example (median reported)
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "examples"))
@@ -286,11 +287,18 @@ def main(argv=None):
                 "ok": bool(s.get("ok")), "skinned_meshes": len(s.get("skinnedMeshes", [])),
                 "clip_s": max((c["duration"] for c in s.get("animations", [])), default=0.0), "object_clip_s": dur}
     # speed: a fresh process, start-up included
+    # (five runs: this machine's speed varies by up to 2x from one second to the next; the
+    # median is the figure, the fastest and every run are kept too)
     pkg = package_for(work, "phone", "open-dial-close", pdir)
-    t = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "hoconv", str(ROOT / "examples" / "phone_dial.glb"), str(work / "cli.glb"),
-                    "--package", str(pkg), "--allow-unreachable", "-q"], check=True)
-    results["speed"]["phone_cli_wall_s"] = round(time.perf_counter() - t, 3)
+    walls = []
+    for _ in range(CLI_RUNS):
+        t = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "hoconv", str(ROOT / "examples" / "phone_dial.glb"), str(work / "cli.glb"),
+                        "--package", str(pkg), "--allow-unreachable", "-q"], check=True)
+        walls.append(round(time.perf_counter() - t, 3))
+    results["speed"]["phone_cli_wall_s"] = round(float(np.median(walls)), 3)
+    results["speed"]["phone_cli_wall_min_s"] = min(walls)
+    results["speed"]["phone_cli_runs_s"] = walls
     results["speed"]["phone_per_pass_s"] = results["examples"]["phone_dial"]["timings_s"]
     scaling = {}
     for f in [int(x) for x in args.scaling.split(",") if x]:
@@ -320,7 +328,8 @@ def main(argv=None):
                         f"{'ok' if row['three']['ok'] and row['three']['skinned_meshes'] else 'FAIL':>7}"
             print(f"{name:<14}{who[:8]:<9}{vals}{extra}")
     sp = results["speed"]
-    print(f"phone: {sp['phone_cli_wall_s']} s wall (CLI, start-up included); scaling: " +
+    print(f"phone: {sp['phone_cli_wall_s']} s wall (CLI, start-up included; median of {CLI_RUNS}, fastest "
+          f"{sp['phone_cli_wall_min_s']} s); scaling: " +
           ", ".join(f"{k} {v['frames']} frames {v['wall_s']} s" for k, v in sp["scaling"].items()))
     out = Path(args.out)
     results["packages"] = "trained (" + str(pdir) + ")" if pdir else "ORACLE (simulator ground truth, seed 0)"

@@ -13,10 +13,6 @@ __version__ = "0.1.0"
 
 from pluggy import HookimplMarker
 
-from ._startup import defer_numpy_extras
-
-defer_numpy_extras()
-
 hookimpl = HookimplMarker("hoconv")
 
 from .errors import HoconvError, InputError, PackageError, RigError, UnsupportedFormat, UsageError  # noqa: E402

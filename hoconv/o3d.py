@@ -11,6 +11,11 @@ from its own processes. :func:`core` loads only the compiled module (``Raycastin
 ``Tensor``) without the package's Python ``__init__``, which also imports the visualisation
 stack (dash, plotly, IPython; ~0.5 s of the ~0.85 s import); :func:`full` is ``import open3d``.
 A process that ran open3d's parallel loops before hoconv loaded it keeps the pool it has.
+
+The cost: open3d's own loops run on one core in every hoconv process (a query alone in a process
+takes up to ~1.8x as long on 2 cores). hoconv's conversions spread their queries over processes
+instead (measured on the phone example: within 4 % of before); training and the simulator,
+whose open3d work is a small share, measured within noise.
 """
 from __future__ import annotations
 
@@ -43,7 +48,13 @@ def _one_cpu():
         yield
     finally:
         if pinned:
-            os.sched_setaffinity(0, cpus)
+            try:
+                os.sched_setaffinity(0, cpus)
+            except OSError:      # (the CPUs it had are gone: every CPU it may have now)
+                try:
+                    os.sched_setaffinity(0, range(os.cpu_count() or 1))
+                except OSError:
+                    pass
 
 
 def _start_pool(mod) -> None:
@@ -57,8 +68,8 @@ def _start_pool(mod) -> None:
 
     try:
         mod.core.Tensor(np.zeros((1 << 16, 3), np.float32)).to(mod.core.float64)
-    except Exception:  # noqa: BLE001 - a later call sizes it then
-        pass
+    except Exception:  # noqa: BLE001 - tried again on the next load (still pinned then)
+        return
     _STARTED = True
 
 

@@ -221,15 +221,50 @@ def test_contact_key_pose_reaches_the_target_without_entering_a_box():
     assert info["penetration"] < 0.002
 
 
-@pytest.mark.parametrize("which", ["adult_right", "small_left", "demonstrator"])
+def test_skipping_far_points_gives_the_same_solve(monkeypatch):
+    # solve_pose queries only the points a lower bound allows inside the clearance; with every
+    # point queried the solves (a press onto a box, a hand pushed out of a sphere) are the same
+    import trimesh
+    from hoconv import load_rig
+    rig = load_rig("adult_right")
+    box = trimesh.creation.box(extents=(0.2, 0.02, 0.2))
+    box.apply_translation((0, -0.06, -0.1))
+    ball = trimesh.creation.icosphere(subdivisions=3, radius=0.03)
+    ball.apply_translation((0.0, -0.01, -0.09))
+    tip = JOINT_INDEX["index_tip"]
+    cases = [(box, dict(tips={tip: np.array([0.0, -0.05, -0.16])}, exclude_from_pen=(tip,), iters=30)),
+             (ball, dict(iters=15))]
+    for mesh, kw in cases:
+        sdf = geo.ObjectSDF([("part", np.asarray(mesh.vertices), np.asarray(mesh.faces))])
+        out = []
+        for skip in (True, False):
+            monkeypatch.setattr(geo, "SKIP_FAR", skip)
+            out.append(geo.solve_pose(rig, np.zeros(26), np.eye(3), sdf=sdf, part_tf=np.eye(4)[None],
+                                      surface=geo.HandSurface(rig), **kw))
+        assert np.array_equal(out[0][0], out[1][0]) and out[0][1] == out[1][1]
+        assert np.abs(out[0][0]).max() > 1e-3          # (the solve moved the hand)
+
+
+@pytest.mark.parametrize("which", ["adult_right", "small_left", "demonstrator", "three_dofs"])
 def test_point_jacobian_matches_central_differences(which):
     # the pose solver's exact Jacobian: skinned vertices (or bone points of the skeleton-only
     # demonstrator) and fingertip joints, against central differences of the forward
-    # kinematics, at a random pose inside the limits with an arbitrary reference rotation
+    # kinematics, at a random pose inside the limits with an arbitrary reference rotation; and a
+    # rig with three DOFs on one joint (the little finger's abduction moved to the index's
+    # proximal joint as a twist: the general path, DOFs applied one after another)
+    import dataclasses
+
     from hoconv.package import load
     from hoconv.rig import load_rig
 
-    rig = geo.demonstrator_rig(load(PACKAGE)) if which == "demonstrator" else load_rig(which)
+    rig = geo.demonstrator_rig(load(PACKAGE)) if which == "demonstrator" else \
+        load_rig("adult_right" if which == "three_dofs" else which)
+    if which == "three_dofs":
+        k = next(i for i, d in enumerate(rig.dofs) if d.joint == "little_proximal" and d.kind == "abduct")
+        dofs = list(rig.dofs)
+        dofs[k] = dataclasses.replace(dofs[k], joint="index_proximal", axis=(0.0, 0.0, 1.0))
+        rig = dataclasses.replace(rig, dofs=tuple(dofs))
+        assert not geo._kin(rig).simple
     rng = np.random.default_rng(3)
     lo, hi = geo.dof_bounds(rig)
     x = np.concatenate([rng.normal(0, 0.05, 3), rng.normal(0, 1, 3), rng.uniform(lo[6:], hi[6:])])

@@ -4,13 +4,15 @@ graph, then the four largest influences renormalised."""
 from __future__ import annotations
 
 import numpy as np
-import scipy.sparse as sp
 
 from hoconv.hand import JOINT_INDEX, JOINTS
 
 
-def mesh_laplacian(n_vertices: int, faces: np.ndarray) -> sp.csr_matrix:
-    """Row-normalised vertex adjacency (uniform weights)."""
+def mesh_laplacian(n_vertices: int, faces: np.ndarray):
+    """Row-normalised vertex adjacency (uniform weights), a ``scipy.sparse.csr_matrix``."""
+    from hoconv._startup import scipy_sparse
+
+    sp = scipy_sparse()
     f = np.asarray(faces, dtype=np.int64)
     i = np.concatenate([f[:, 0], f[:, 1], f[:, 2], f[:, 1], f[:, 2], f[:, 0]])
     j = np.concatenate([f[:, 1], f[:, 2], f[:, 0], f[:, 0], f[:, 1], f[:, 2]])

@@ -217,7 +217,7 @@ def dof_axes(rig: HandRig, pose, jw) -> tuple[np.ndarray, np.ndarray]:
         else:
             a = a.copy()
             for k, after in enumerate(kin.after):
-                for i in reversed(after):
+                for i in after:                 # (D_(i+1)^T first: the DOF next to it)
                     a[k] = D[i].T @ a[k]
     return np.einsum("kij,kj->ki", R[kin.dof_joint], a), jw[kin.dof_joint, :3, 3]
 
@@ -395,9 +395,10 @@ def open3d_core():
 
 
 def query_threads() -> int:
-    """Threads of an open3d query: its default (every core), or one while :mod:`hoconv.parallel`
-    workers fill the cores (in a worker, or here while they run). Each point's answer is the same
-    either way."""
+    """Threads of an open3d query: its default, or one while :mod:`hoconv.parallel` workers fill
+    the cores (in a worker, or here while they run). Each point's answer is the same either way.
+    (open3d's pool is started on one CPU, :mod:`hoconv.o3d`, so its default is one thread too;
+    the choice stays here for a pool that someone else started.)"""
     return 1 if parallel.sharing() else 0
 
 
@@ -579,6 +580,12 @@ PRIOR_WEIGHT = np.concatenate([np.full(3, 3.0), np.full(3, 0.3), np.full(20, 0.0
 #: valley of ways out, and its end point followed float noise of the input: the same animation
 #: from glTF, USD or FBX gave different hands)
 CLEAR_STEPS = 4
+#: solve_pose skips the distance query of points that a lower bound keeps outside the clearance
+#: (off: every point queried; the same solve, slower). The bound has ``BOUND_SLACK`` of slack: a
+#: distance is measured to the triangle open3d's float32 search picks, which can be ~1 um farther
+#: than the nearest
+SKIP_FAR = True
+BOUND_SLACK = 1e-5
 CLEAR_PRIOR_WEIGHT = 100.0 * PRIOR_WEIGHT
 
 
@@ -653,7 +660,7 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
         P = surface.points(jw, sel)[0]
         d = bound["low"] - np.linalg.norm(P - bound["P"], axis=1)
         grad = np.zeros((len(P), 3))
-        need = np.flatnonzero(d <= clearance + rad + 1e-9)
+        need = np.flatnonzero(d <= clearance + rad + BOUND_SLACK) if SKIP_FAR else np.arange(len(P))
         if len(need):
             d[need], grad[need] = sdf.sd_grad(P[need], part_tf, margin=0.02)
         depth = clearance + rad - d

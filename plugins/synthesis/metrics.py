@@ -111,7 +111,9 @@ class Penetration:
         processes)."""
         if self._entries is not None:
             return
-        from scipy import sparse
+        from hoconv._startup import scipy_sparse
+
+        sparse = scipy_sparse()
 
         W = np.asarray(self.rig.skin_weights)
         J = np.asarray(self.rig.skin_joints)

@@ -15,8 +15,11 @@ many). The work runs in this process alone when
   cores are busy), or there is only one item.
 
 A worker that fails (an exception, a signal) is not trusted: its items are computed again in this
-process, so an error surfaces here with its own traceback. There is no timeout: a worker runs as
-long as its share takes.
+process, so an error surfaces here with its own traceback. A worker that has not finished long
+after it should have (:data:`STALL_FACTOR` times the time its share was expected to take, from how
+long this process took over its own, and at least :data:`STALL_MIN` seconds) is taken to be stuck
+(a native library waiting for a thread a fork did not copy): it is ended and its items are
+computed here, with a warning; the result is the same.
 """
 from __future__ import annotations
 
@@ -86,9 +89,18 @@ def can_fork() -> bool:
             and threading.active_count() == 1)
 
 
-def _read_all(fd: int) -> bytes:
+def _read_all(fd: int, deadline: float | None = None) -> bytes | None:
+    """Everything written to pipe ``fd`` until it closes; None if that takes past ``deadline``
+    (``time.monotonic()``)."""
+    import select
+    import time
+
     chunks = []
     while True:
+        if deadline is not None:
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([fd], [], [], left)[0]:
+                return None
         b = os.read(fd, 1 << 20)
         if not b:
             break
@@ -109,6 +121,8 @@ def _flush() -> None:
 
 
 TERM_WAIT = 2.0        # seconds a worker has to end (unwinding) once the parent gives up on the call
+STALL_FACTOR = 20.0    # a worker still running this many times its expected time is stuck ...
+STALL_MIN = 120.0      # ... and at least this many seconds after this process finished its share
 
 
 def _terminated(signum, frame):
@@ -160,6 +174,7 @@ def map_blocks(fn, items, workers: int | None = None, cost=None) -> list:
     on its own share, a nested call runs in it alone (the cores are busy)."""
     global _BUSY
     items = list(items)
+    cost = None if cost is None else [float(c) for c in cost]
     n = min(jobs() if workers is None else max(1, int(workers)), len(items))
     if n <= 1 or _BUSY or not can_fork():
         return [fn(x) for x in items]
@@ -196,14 +211,27 @@ def map_blocks(fn, items, workers: int | None = None, cost=None) -> list:
                     if wfd >= 0:
                         os.close(wfd)
                     signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        import time
+
         _BUSY = True
+        t0 = time.monotonic()
         try:
             out[0] = [fn(items[i]) for i in shares[0]]
         finally:
             _BUSY = False
+        done = time.monotonic()
+        # how long each worker's share should take, from this process's own (by the estimated
+        # costs, or by the number of items)
+        weight = [sum(float(cost[i]) for i in sh) if cost is not None else float(len(sh)) for sh in shares]
+        per = (done - t0) / max(weight[0], 1e-12) if weight[0] > 0 else 0.0
+        stuck = []
         while children:
             pid, rfd, r = children[0]
-            data = _read_all(rfd)
+            data = _read_all(rfd, done + max(STALL_MIN, STALL_FACTOR * per * weight[r]))
+            if data is None:            # stuck: ended below (_stop), its share computed here
+                stuck.append(r)
+                _stop([children.pop(0)])
+                continue
             os.close(rfd)
             try:
                 os.waitpid(pid, 0)
@@ -212,6 +240,9 @@ def map_blocks(fn, items, workers: int | None = None, cost=None) -> list:
             children.pop(0)
             size = int.from_bytes(data[:_HEADER], "little") if len(data) >= _HEADER else -1
             out[r] = pickle.loads(data[_HEADER:]) if size == len(data) - _HEADER else None
+        if stuck:
+            warnings.warn(f"hoconv: {len(stuck)} worker process(es) stopped making progress and were ended; "
+                          "their share was computed in this process (same result)", RuntimeWarning, stacklevel=2)
         for r in range(1, n):
             if out[r] is None:          # the worker failed: this process computes (and raises)
                 out[r] = [fn(items[i]) for i in shares[r]]

@@ -230,3 +230,28 @@ print(n0, n1, all(os.waitpid(p, 0)[1] == 0 for p in pids), os.sched_getaffinity(
 """
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True).stdout.split()
     assert out[0] == out[1] and out[2] == "True" and out[3] == "True"   # (and its CPUs given back)
+
+
+def _stuck_in_a_worker(x):
+    import time
+
+    if parallel.in_worker():
+        time.sleep(600)                 # (a native wait that never returns, as after a bad fork)
+    return x + 1
+
+
+@linux
+def test_a_stuck_worker_is_ended_and_its_share_computed_here(monkeypatch):
+    import time
+    import warnings
+
+    monkeypatch.setattr(parallel, "STALL_MIN", 1.0)
+    t = time.monotonic()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        out = parallel.map_blocks(_stuck_in_a_worker, list(range(6)), workers=3)
+    assert out == [x + 1 for x in range(6)]
+    assert time.monotonic() - t < 30
+    assert any(issubclass(w.category, RuntimeWarning) and "stopped making progress" in str(w.message) for w in caught)
+    with pytest.raises(ChildProcessError):   # (both ended and reaped)
+        os.waitpid(-1, os.WNOHANG)

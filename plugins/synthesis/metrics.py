@@ -156,12 +156,15 @@ class Penetration:
         M = np.ascontiguousarray(np.swapaxes(jw_obj[fr, :, :3, :], 1, 2)).reshape(len(fr) * 3, 26 * 4)
         p = np.asarray(S[vsel] @ M.T).T.reshape(len(fr), 3, len(vsel))  # (F, 3, n)
         use = nf[:, vert_group[vsel]]  # (F, n): the vertex's group is near in that frame
+        deepest = np.zeros(use.shape)                    # (F, n) each vertex's depth (0 outside)
         for k in range(len(self.sdf.scenes)):
-            loc = np.swapaxes(inv[fr, k, :3, :3] @ p, 1, 2) + inv[fr, k, None, :3, 3]  # (F, n, 3)
+            # (coordinates first, (F, 3, n): every test runs along the vertices)
+            q = inv[fr, k, :3, :3] @ p + inv[fr, k, :3, 3][..., None]
             lo, hi = self.sdf.bounds[k]
-            sel = use & np.all((loc > lo - 0.002) & (loc < hi + 0.002), axis=2)
+            sel = use & np.all((q > (lo - 0.002)[:, None]) & (q < (hi + 0.002)[:, None]), axis=1)
             if sel.any():
-                np.maximum.at(out, np.broadcast_to(fr[:, None], sel.shape)[sel], self.sdf.depth_inside(k, loc[sel]))
+                deepest[sel] = np.maximum(deepest[sel], self.sdf.depth_inside(k, np.swapaxes(q, 1, 2)[sel]))
+        out[fr] = deepest.max(axis=1) if use.shape[1] else 0.0
         return out
 
 
@@ -171,14 +174,16 @@ def _near_groups(sdf, centres, radius, part_tf) -> np.ndarray:
     farther than the radius outside a part's box cannot be (no query)."""
     T, G = centres.shape[:2]
     near = np.zeros((T, G), bool)
+    ct = np.swapaxes(centres, 1, 2)                      # (T, 3, G): the tests run along the groups
+    invs = np.linalg.inv(part_tf)
     for k, sc in enumerate(sdf.scenes):
-        inv = np.linalg.inv(part_tf[:, k])
-        local = np.einsum("tij,tgj->tgi", inv[:, :3, :3], centres) + inv[:, None, :3, 3]
+        inv = invs[:, k]
+        local = inv[:, :3, :3] @ ct + inv[:, :3, 3, None]
         lo, hi = sdf.bounds[k]
-        sel = np.all((local > lo - radius[None, :, None]) & (local < hi + radius[None, :, None]), axis=2) & ~near
+        sel = np.all((local > lo[:, None] - radius[None, :]) & (local < hi[:, None] + radius[None, :]), axis=1) & ~near
         if sel.any():
             # (a conservative cull: open3d's float32 distance is plenty)
-            d = sc.compute_signed_distance(sdf._o3d.core.Tensor(local[sel].astype(np.float32)),
+            d = sc.compute_signed_distance(sdf._o3d.core.Tensor(np.swapaxes(local, 1, 2)[sel].astype(np.float32)),
                                           nthreads=geo.query_threads(), nsamples=3).numpy()
             near[sel] = d < np.broadcast_to(radius[None], (T, G))[sel]
     return near

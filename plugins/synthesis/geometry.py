@@ -550,14 +550,14 @@ class ObjectSDF:
         items, where = [], []
         for k in range(len(self.scenes)):
             inv = invs[k]
-            local = pts @ inv[:3, :3].T + inv[:3, 3]
+            lt = inv[:3, :3] @ pts.T + inv[:3, 3, None]             # (3, N): the tests run along N
             if margin is None:
                 near = np.arange(len(pts))
             else:
                 lo, hi = self.bounds[k]
-                near = np.flatnonzero(np.all((local > lo - margin) & (local < hi + margin), axis=1))
+                near = np.flatnonzero(((lt > (lo - margin)[:, None]) & (lt < (hi + margin)[:, None])).all(axis=0))
             if len(near):
-                items.append((k, local[near], None))
+                items.append((k, np.ascontiguousarray(lt[:, near].T), None))
                 where.append(near)
         for (k, _l, _i), near, (d, gl) in zip(items, where, self._queries(items)):
             better = d < out[near]

@@ -286,9 +286,9 @@ def main(argv=None):
             results["examples"][name]["three"] = {
                 "ok": bool(s.get("ok")), "skinned_meshes": len(s.get("skinnedMeshes", [])),
                 "clip_s": max((c["duration"] for c in s.get("animations", [])), default=0.0), "object_clip_s": dur}
-    # speed: a fresh process, start-up included
-    # (five runs: this machine's speed varies by up to 2x from one second to the next; the
-    # median is the figure, the fastest and every run are kept too)
+    # speed: fresh processes, start-up included (CLI_RUNS of them: this machine's speed varies by
+    # up to 2x from one second to the next; the median is the figure, the fastest and every run
+    # are kept too)
     pkg = package_for(work, "phone", "open-dial-close", pdir)
     walls = []
     for _ in range(CLI_RUNS):

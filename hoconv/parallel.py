@@ -25,9 +25,11 @@ from __future__ import annotations
 
 import os
 import pickle
+import select
 import signal
 import sys
 import threading
+import time
 import warnings
 
 _IN_WORKER = False
@@ -92,9 +94,6 @@ def can_fork() -> bool:
 def _read_all(fd: int, deadline: float | None = None) -> bytes | None:
     """Everything written to pipe ``fd`` until it closes; None if that takes past ``deadline``
     (``time.monotonic()``)."""
-    import select
-    import time
-
     chunks = []
     while True:
         if deadline is not None:
@@ -211,8 +210,6 @@ def map_blocks(fn, items, workers: int | None = None, cost=None) -> list:
                     if wfd >= 0:
                         os.close(wfd)
                     signal.pthread_sigmask(signal.SIG_SETMASK, old)
-        import time
-
         _BUSY = True
         t0 = time.monotonic()
         try:
@@ -222,7 +219,7 @@ def map_blocks(fn, items, workers: int | None = None, cost=None) -> list:
         done = time.monotonic()
         # how long each worker's share should take, from this process's own (by the estimated
         # costs, or by the number of items)
-        weight = [sum(float(cost[i]) for i in sh) if cost is not None else float(len(sh)) for sh in shares]
+        weight = [sum(cost[i] for i in sh) if cost is not None else float(len(sh)) for sh in shares]
         per = (done - t0) / max(weight[0], 1e-12) if weight[0] > 0 else 0.0
         stuck = []
         while children:
@@ -259,8 +256,6 @@ def _stop(children) -> None:
     """The call is given up on (an error or Ctrl-C here): no worker outlives it. Each is asked
     to end (SIGTERM: it unwinds, removing its temporary files), then killed if still running after
     :data:`TERM_WAIT` seconds."""
-    import time
-
     for pid, _rfd, _r in children:
         try:
             os.kill(pid, signal.SIGTERM)

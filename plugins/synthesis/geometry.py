@@ -232,14 +232,15 @@ def pose_axes(rig: HandRig, pose, ref, jw) -> tuple[np.ndarray, np.ndarray, np.n
     return wax, axes, origins
 
 
-def point_jacobian(rig: HandRig, pose, ref, jw, X, W) -> np.ndarray:
+def point_jacobian(rig: HandRig, pose, ref, jw, X, W, axes=None) -> np.ndarray:
     """(26, 3, P) derivatives of points ``p = sum_j X_j`` (coordinates first) with respect to the
     26 pose values at ``pose`` (joint transforms ``jw`` (26, 4, 4), reference rotation ``ref``),
     where ``X`` (26, 3, P) is each joint's weighted share of each point (object frame; for a
     skinned vertex ``w_j M_j ibind_j v``) and ``W`` (26, P) its weight: wrist translation, wrist
     rotation vector (:func:`pose_axes`, through the wrist), finger DOFs (:func:`dof_axes`: a DOF
-    turns the shares of the joints it moves). Exact (the linearisation a finite difference
-    approximates). Coordinates first: every product runs along the points."""
+    turns the shares of the joints it moves; ``axes``: :func:`pose_axes` at this pose, if known).
+    Exact (the linearisation a finite difference approximates). Coordinates first: every product
+    runs along the points."""
     kin = _kin(rig)
     X = np.asarray(X, dtype=np.float64)
     W = np.asarray(W, dtype=np.float64)
@@ -248,7 +249,7 @@ def point_jacobian(rig: HandRig, pose, ref, jw, X, W) -> np.ndarray:
     out = np.zeros((6 + nd, 3, P))
     ws = W.sum(0)
     out[0, 0] = out[1, 1] = out[2, 2] = ws
-    wax, axes, origins = pose_axes(rig, pose, ref, jw)
+    wax, axes, origins = pose_axes(rig, pose, ref, jw) if axes is None else axes
     rel = X.sum(0) - jw[JOINT_INDEX["wrist"], :3, 3][:, None] * ws               # (3, P)
     out[3:6] = _cross_first(wax[:, :, None], rel[None])
     if nd:
@@ -482,6 +483,8 @@ class ObjectSDF:
         read from glTF or USD. The gradient is the unit direction from the closest surface point
         (the face normal when the point lies on the surface). The float64 closest points of all
         the items are one call (row by row the same numbers; its cost is mostly per call)."""
+        if not items:
+            return []
         o3 = self._o3d
         sides, tris, normals, locals_ = [], [], [], []
         for k, local, inside in items:
@@ -494,10 +497,7 @@ class ObjectSDF:
             tris.append(self.triangles[k][cp["primitive_ids"].numpy().astype(np.int64)])
             normals.append(cp["primitive_normals"].numpy().astype(np.float64))
             locals_.append(np.asarray(local, dtype=np.float64))
-        if not items:
-            return []
-        allc = closest_on_triangles(np.concatenate(tris), np.concatenate(locals_)) if len(items) > 1 \
-            else closest_on_triangles(tris[0], locals_[0])
+        allc = closest_on_triangles(np.concatenate(tris), np.concatenate(locals_))
         out, at = [], 0
         for sign, fn, local in zip(sides, normals, locals_):
             c = allc[at:at + len(local)]
@@ -671,20 +671,21 @@ def solve_pose(rig: HandRig, x0, ref, *, tips: dict | None = None, prior=None, p
         """(m, nfree) Jacobian of :func:`evaluate`'s residuals at ``xx``: the kinematics exactly
         (:func:`point_jacobian`), the object's distance linearised at the pose (its gradient)."""
         jw, pen = lin[:2]
+        axes = pose_axes(rig, xx, ref, jw)
         rows = [J_prior]
         if len(tj):
-            Jt = point_jacobian(rig, xx, ref, jw, *joint_shares(jw, tj))[fidx]        # (nfree, 3, nt)
+            Jt = point_jacobian(rig, xx, ref, jw, *joint_shares(jw, tj), axes=axes)[fidx]   # (nfree, 3, nt)
             rows.append(tip_weight * np.swapaxes(Jt, 1, 2).reshape(len(fidx), -1).T)
         if len(nj):
             n = np.einsum("kij,kj->ik", jw[nj, :3, :3], nl)                          # (3, nn)
-            wax, axes, _o = pose_axes(rig, xx, ref, jw)
+            wax, dax, _o = axes
             dn = np.zeros((26, 3, len(nj)))
             dn[3:6] = _cross_first(wax[:, :, None], n[None])
-            dn[6:] = _kin(rig).moves[:, None, nj] * _cross_first(axes[:, :, None], n[None])
+            dn[6:] = _kin(rig).moves[:, None, nj] * _cross_first(dax[:, :, None], n[None])
             rows.append(normal_weight * np.swapaxes(dn[fidx], 1, 2).reshape(len(fidx), -1).T)
         if use_pen:
             act, grad = pen
-            dP = point_jacobian(rig, xx, ref, jw, *surface.shares(jw, sel))[fidx]    # (nfree, 3, npts)
+            dP = point_jacobian(rig, xx, ref, jw, *surface.shares(jw, sel), axes=axes)[fidx]   # (nfree, 3, npts)
             rows.append((-pen_weight * act[None] * np.einsum("fip,pi->fp", dP, grad)).T)
         return np.concatenate(rows, axis=0)
 
@@ -994,7 +995,7 @@ def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, 
             away = _away(sdf, poses[f], part_tf[f])
             trial, d2 = retreat(rig, poses, ref, penetration, part_tf, f, bump, inner, lo, hi, tolerance,
                                 direction=away, follow=open_end)
-            if trial is not None and not open_end and keep_steps and not _accept(poses, trial, depth, d2, lo, hi, True) \
+            if trial is not None and keep_steps and not open_end and not _steps_kept(poses, trial, lo, hi) \
                     and _accept(poses, trial, depth, d2, lo, hi, False):
                 # it clears, but makes a step grow (a quick observed transition): as much of it as
                 # keeps every step (bisected on the fraction; the steps grow with it)
@@ -1073,8 +1074,8 @@ def retreat(rig: HandRig, poses, ref, penetration, part_tf, f: int, bump, inner,
     key) the amount follows the part instead: at each frame the smallest that clears it, never
     going back, reached in time while changing by no more than ``max_step`` radians of any finger
     (and ``max_step`` / ``RETREAT_OPEN`` of the amount, 5 mm of the distance) a frame (per frame:
-    at 30 frames/s), from 0 at ``lo``; the hand backs away as the part closes, with no pop. Returns (poses, per-frame depth of ``inner``) or
-    (None, None)."""
+    at 30 frames/s), from 0 at ``lo``; the hand backs away as the part closes, with no pop.
+    Returns (poses, per-frame depth of ``inner``) or (None, None)."""
     flex = np.array([6 + k for k, d in enumerate(rig.dofs) if d.kind == "flex"], dtype=np.int64)
     unit = np.zeros(26)
     unit[:3] = RETREAT_DISTANCE * (wrist_matrix(poses[f], ref)[:3, 1] if direction is None else np.asarray(direction))

@@ -15,8 +15,8 @@ For every hand pose the synthesis holds (key frames, observed transition replays
    one's solution; always pulled towards the retargeted pose), and every other key pose is pushed
    out of the object if the rig's skin enters it (the palm along the back of the hand, or, where
    that does not free it, along the way out of its vertices inside; then the fingers); a
-   segment's replay gets the corrections of its end keys blended linearly. A rig without a skin (the demonstrator's skeleton) has no surface to
-   keep out: tip and prior only.
+   segment's replay gets the corrections of its end keys blended linearly. A rig without a skin
+   (the demonstrator's skeleton) has no surface to keep out: tip and prior only.
 
 ``hand="left"`` (or a left rig): the poses are retargeted to the right version of the rig and
 mirrored in the object's frame across the vertical plane (x = 0 or z = 0 of the object) that maps

@@ -42,6 +42,7 @@ def main(argv=None):
                 continue
             cap = Path(args.captures) / f"{obj}-{demo}-{noise}-s{args.seed}"
             if not (cap / "capture.json").is_file():
+                cap.parent.mkdir(parents=True, exist_ok=True)
                 api.simulate(obj, demo, cap, seed=args.seed, noise=noise, force=True, progress=False)
             t = time.perf_counter()
             pkg, rep = run(cap, progress=False)

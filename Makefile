@@ -34,6 +34,9 @@ help:
 	@sed -n 's/^#   //p' $(firstword $(MAKEFILE_LIST))
 
 setup: setup-system $(PIP_STAMP) $(NODE_STAMP)
+	@# byte-compiled as an install would be (an editable checkout under PYTHONDONTWRITEBYTECODE
+	@# otherwise compiles hoconv from source at every start: 0.12 s of each conversion)
+	@$(PYTHON) -m compileall -q hoconv plugins >/dev/null
 
 # open3d needs libusb-1.0 at import time; apt-get update only if the install cannot find it
 setup-system:

@@ -290,6 +290,11 @@ def main(argv=None):
     # up to 2x from one second to the next; the median is the figure, the fastest and every run
     # are kept too)
     pkg = package_for(work, "phone", "open-dial-close", pdir)
+    # hoconv's own modules byte-compiled first, as an install has them (pip compiles what it
+    # installs; an editable checkout under PYTHONDONTWRITEBYTECODE would otherwise compile its
+    # ~40 modules from source in every run: 0.12 s here)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "hoconv"), str(ROOT / "plugins")],
+                   check=True, stdout=subprocess.DEVNULL)
     walls = []
     for _ in range(CLI_RUNS):
         t = time.perf_counter()

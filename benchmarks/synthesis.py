@@ -231,6 +231,17 @@ def stretched_phone(work: Path, factor: int) -> Path:
     return out
 
 
+def _loop_seconds() -> float:
+    """This machine's speed at the moment: seconds for a 3-million-step Python loop. The host
+    does not always give this VM its two cores (the same conversion took 1.3 s and 4 s within
+    the hour): the CLI times scale with it, so runs are compared at the same loop time."""
+    t = time.perf_counter()
+    s = 0
+    for i in range(3_000_000):
+        s += i
+    return round(time.perf_counter() - t, 3)
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--work", default=str(ROOT / "build" / "bench_synthesis"))
@@ -296,11 +307,13 @@ def main(argv=None):
     subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "hoconv"), str(ROOT / "plugins")],
                    check=True, stdout=subprocess.DEVNULL)
     walls = []
+    results["speed"]["python_loop_3m_s_before"] = _loop_seconds()
     for _ in range(CLI_RUNS):
         t = time.perf_counter()
         subprocess.run([sys.executable, "-m", "hoconv", str(ROOT / "examples" / "phone_dial.glb"), str(work / "cli.glb"),
                         "--package", str(pkg), "--allow-unreachable", "-q"], check=True)
         walls.append(round(time.perf_counter() - t, 3))
+    results["speed"]["python_loop_3m_s_after"] = _loop_seconds()
     results["speed"]["phone_cli_wall_s"] = round(float(np.median(walls)), 3)
     results["speed"]["phone_cli_wall_min_s"] = min(walls)
     results["speed"]["phone_cli_runs_s"] = walls
@@ -334,7 +347,8 @@ def main(argv=None):
             print(f"{name:<14}{who[:8]:<9}{vals}{extra}")
     sp = results["speed"]
     print(f"phone: {sp['phone_cli_wall_s']} s wall (CLI, start-up included; median of {CLI_RUNS}, fastest "
-          f"{sp['phone_cli_wall_min_s']} s); scaling: " +
+          f"{sp['phone_cli_wall_min_s']} s; machine: 3M-step Python loop {sp['python_loop_3m_s_before']} s before, "
+          f"{sp['python_loop_3m_s_after']} s after); scaling: " +
           ", ".join(f"{k} {v['frames']} frames {v['wall_s']} s" for k, v in sp["scaling"].items()))
     out = Path(args.out)
     results["packages"] = "trained (" + str(pdir) + ")" if pdir else "ORACLE (simulator ground truth, seed 0)"

@@ -298,8 +298,8 @@ def main(argv=None):
                 "ok": bool(s.get("ok")), "skinned_meshes": len(s.get("skinnedMeshes", [])),
                 "clip_s": max((c["duration"] for c in s.get("animations", [])), default=0.0), "object_clip_s": dur}
     # speed: fresh processes, start-up included (CLI_RUNS of them: this machine's speed varies by
-    # up to 2x from one second to the next; the median is the figure, the fastest and every run
-    # are kept too)
+    # up to 3.5x as the host takes its cores away; the median is the figure, the fastest and every
+    # run are kept too, and the machine's speed around them, _loop_seconds)
     pkg = package_for(work, "phone", "open-dial-close", pdir)
     # hoconv's own modules byte-compiled first, as an install has them (pip compiles what it
     # installs; an editable checkout under PYTHONDONTWRITEBYTECODE would otherwise compile its

@@ -271,10 +271,10 @@ def _simulate(args):
         k, sep, v = kv.partition("=")
         if not sep:
             raise HoconvError(f"--sensor {kv!r} is not KEY=VALUE")
-        try:
-            sensor[k.strip()] = json.loads(v)
+        try:   # a number, or a vector as JSON ([x, y, z]) or comma-separated (x,y,z)
+            sensor[k.strip()] = json.loads(f"[{v}]" if "," in v and not v.strip().startswith("[") else v)
         except ValueError:
-            raise HoconvError(f"--sensor {kv!r}: value is not a number")
+            raise HoconvError(f"--sensor {kv!r}: value is not a number or a list of numbers (x,y,z)")
         if isinstance(sensor[k.strip()], list):
             sensor[k.strip()] = tuple(sensor[k.strip()])
     info = api.simulate(args.object, args.demo, args.output, seed=args.seed, noise=args.noise, frames=args.frames,

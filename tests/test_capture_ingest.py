@@ -62,6 +62,25 @@ def test_skin_model_finds_the_labelled_hand(camera_capture):
 
 
 # -- stage 2: hand model + tracking -----------------------------------------------------------------
+def test_the_pressing_finger_is_in_the_camera_capture_s_view(camera_capture):
+    # the camera demonstration's sensor view: while the index finger presses the button (frames
+    # 20-45) the depth at its joints' pixels is the finger's own surface (within its radius and
+    # a margin, in front of the joint), not skin or body far in front of it
+    from hoconv.hand import JOINT_INDEX
+    cap = capmod.open_capture(camera_capture)
+    g = np.load(camera_capture / "groundtruth" / "frames.npz")
+    J = [JOINT_INDEX[n] for n in ("index_intermediate", "index_distal")]
+    seen = []
+    for f in range(20, 46):
+        d = cap.depth(f)
+        uvz = cap.project(g["joints_world"][f][J])
+        for (u, v, z) in uvz:
+            win = d[int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3]
+            win = win[win > 0]
+            seen.append(len(win) > 0 and z - np.median(win) < 0.02)
+    assert np.mean(seen) > 0.9
+
+
 def test_hand_model_kinematics_and_label_fit(camera_capture):
     cap = capmod.open_capture(camera_capture)
     hm = HandModel(cap.hand_model)

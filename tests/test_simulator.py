@@ -248,3 +248,31 @@ def test_phone_hand_skin_stays_out_at_another_seed():
                 p, _ = d.obj.site_world(target, f.object_pose, f.articulations)
                 assert np.linalg.norm(jw[JOINT_INDEX[f"{finger}_tip"], :3, 3] - p) < 0.001, (i, f.phase, target)
     assert worst[0] <= 0.002, f"the hand is {worst[0] * 1000:.1f} mm inside the phone at {worst[1]}"
+
+
+def test_a_demonstration_is_recorded_from_its_own_sensor_view(tmp_path):
+    # the camera demo is filmed from the index finger's side (its sensor_view); --sensor overrides
+    # it, a vector as x,y,z
+    from hoconv_plugins.structured_light.demos import ZoomOutIn
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["-q", "simulate", "camera", "zoom-out-in", "-o", str(a), "--frames", "1"]) == 0
+    meta = json.loads((a / "capture.json").read_text())
+    assert tuple(meta["sensor"]["params"]["camera_position"]) == ZoomOutIn.sensor_view["camera_position"]
+    assert np.allclose(np.array(meta["camera_pose"])[:3, 3], ZoomOutIn.sensor_view["camera_position"])
+    assert main(["-q", "simulate", "camera", "zoom-out-in", "-o", str(b), "--frames", "1",
+                 "--sensor", "camera_position=0,0.42,0.62"]) == 0
+    meta = json.loads((b / "capture.json").read_text())
+    assert meta["sensor"]["params"]["camera_position"] == [0.0, 0.42, 0.62]
+    # the other demonstrations keep the default view
+    from hoconv_plugins.structured_light.sensor import SensorParams
+    c = tmp_path / "c"
+    assert main(["-q", "simulate", "cup", "grasp-lift-release", "-o", str(c), "--frames", "1"]) == 0
+    pos = json.loads((c / "capture.json").read_text())["sensor"]["params"]["camera_position"]
+    assert tuple(pos) == SensorParams().camera_position
+
+
+def test_a_sensor_vector_that_is_not_numbers_is_refused(tmp_path, capsys):
+    out = tmp_path / "cap"
+    assert main(["simulate", "cup", "grasp-lift-release", "-o", str(out), "--sensor", "camera_position=0,a,1"]) == 2
+    assert "camera_position" in capsys.readouterr().err
+    assert not out.exists()

@@ -86,6 +86,30 @@ def test_segment_ignores_single_frame_registration_failures():
     assert abs(tr[0]["midpoint"] - 35.5) <= 1.0 and abs(tr[1]["midpoint"] - 87.5) <= 1.0
 
 
+def test_a_registration_failure_inside_a_transition_does_not_move_its_midpoint():
+    # a display flipping open in 8 frames, one frame mid-way registered closed (the phone's frame
+    # 46): the midpoint is the clean crossing's; the 5-frame median the states use would put it a
+    # frame late
+    ramp = _minjerk(np.arange(1, 9) / 8.0)
+    clean = np.r_[np.zeros(30), ramp, np.ones(40)]
+    sig = clean.copy()
+    sig[30 + 5] = 0.0
+    D = np.abs(clean[:, None] - clean[None, :])
+    want = states.segment(clean, {"closed": 0.0, "open": 1.0}, D, np.arange(len(sig)), FPS)["transitions"][0]
+    got = states.segment(sig, {"closed": 0.0, "open": 1.0}, D, np.arange(len(sig)), FPS)["transitions"][0]
+    assert abs(want["midpoint"] - 33.0) < 1e-9          # ramp frame 33 is minjerk(0.5) = 0.5
+    assert abs(got["midpoint"] - want["midpoint"]) < 1e-9
+    from scipy.ndimage import median_filter
+    med = median_filter(sig, size=5, mode="nearest")
+    k = int(np.flatnonzero(med >= 0.5)[0])
+    assert k - 1 + (0.5 - med[k - 1]) / (med[k] - med[k - 1]) > want["midpoint"] + 0.7
+    # a glitch that reaches half-way before the transition is not its crossing
+    sig = clean.copy()
+    sig[20] = 1.0
+    assert abs(states.segment(sig, {"closed": 0.0, "open": 1.0}, D, np.arange(len(sig)), FPS)
+               ["transitions"][0]["midpoint"] - want["midpoint"]) < 1e-9
+
+
 # -- stage 5: hand intervals ----------------------------------------------------------------------
 def test_rapid_intervals_are_exact_on_ramps_without_smoothing():
     x = np.zeros(100)
@@ -104,11 +128,11 @@ def test_two_movements_one_after_the_other_are_two_intervals():
     t = np.arange(T, dtype=float)
     x = 0.6 * _minjerk((t - 20) / 12) + 0.6 * _minjerk((t - 31) / 12)
     runs, v = intervals.rapid_intervals(x, smooth=1.5)
-    assert runs == [(20, 31), (32, 43)]
+    assert runs == [(21, 31), (32, 42)]
     assert v[31] == v[25:38].min() and v[31] < 0.5 * v.max()    # the first ends at the dip
     # without the split: one run over both
     one, _ = intervals.rapid_intervals(x, smooth=1.5, valley=0)
-    assert one == [(20, 43)]
+    assert one == [(21, 42)]
     # a shallow dip (a move that only slows down) is one movement
     y = 0.6 * _minjerk((t - 20) / 12) + 0.45 * _minjerk((t - 27) / 12)
     assert len(intervals.rapid_intervals(y, smooth=1.5)[0]) == 1
@@ -154,6 +178,42 @@ def test_hand_intervals_stay_with_their_transition():
     assert [(h["start_frame"], h["end_frame"]) for h in hs[0]] == [(38, 52)] or \
         all(h["end_frame"] <= 62 for h in hs[0])
     assert all(h["start_frame"] >= 63 for h in hs[1]) and len(hs[1]) == 1
+
+
+def test_a_tracked_hand_s_creep_does_not_stretch_its_intervals():
+    # the same two movements, clean and with what a tracker adds: a slow creep (hidden fingers
+    # following the key poses' interpolation, 16 % of the peak speed) and jitter; the resting level
+    # of speed that creep gives is subtracted, and the intervals agree with the clean ones within
+    # two frames, where without it they stretch into the movements' tails
+    T = 200
+    t = np.arange(T, dtype=float)
+    P = np.zeros((T, 3))
+    P[:, 0] = _minjerk((t - 40) / 20) - 0.7 * _minjerk((t - 120) / 25)
+    P[:, 1] = 0.4 * _minjerk((t - 120) / 25)
+    clean, _ = intervals.rapid_intervals(P)
+    assert clean == [(43, 57), (123, 142)]
+    Q = P.copy()
+    Q[:, 2] = 0.015 * t
+    Q += np.random.default_rng(5).normal(0, 0.003, Q.shape)
+    got, v = intervals.rapid_intervals(Q)
+    assert len(got) == 2 and (v == 0).mean() >= intervals.REST      # speed at rest or below: 0
+    for (a, b), (c, d) in zip(clean, got):
+        assert abs(a - c) <= 2 and abs(b - d) <= 2
+    raw, _ = intervals.rapid_intervals(Q, rest=0)
+    assert raw[1][0] <= 120 and raw[1][1] >= 147
+
+
+def test_a_movement_that_only_grazes_a_transition_window_is_not_its_interval():
+    t = np.arange(200, dtype=float)
+    reach = _minjerk((t - 40) / 11)                  # within 1.5 s (45 frames) of the midpoint at 60
+    # a movement from frame 100 to 130 enters the window (it ends at 105) but peaks outside it
+    x = reach - _minjerk((t - 100) / 30)
+    hs = intervals.hand_intervals(x, [60.0], FPS)[0]
+    assert len(hs) == 1 and hs[0]["start_frame"] >= 39 and hs[0]["end_frame"] <= 52
+    # the same movement 15 frames earlier peaks inside: clipped to the window, it is kept
+    y = reach - _minjerk((t - 85) / 30)
+    hs = intervals.hand_intervals(y, [60.0], FPS)[0]
+    assert len(hs) == 2 and hs[1]["end_frame"] == 105
 
 
 # -- evaluation -----------------------------------------------------------------------------------

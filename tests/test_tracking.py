@@ -178,3 +178,47 @@ def test_at_frame_sets_the_interpolated_prior(hm, cap):
     tr.set_key_poses([0, 20], [np.full(20, 0.1), np.full(20, 0.9)])
     tr.at_frame(10)
     assert np.allclose(tr.anchor, 0.5)
+
+
+def test_tracker_keeps_up_with_a_fast_flick(hm, cap):
+    # the index finger flexes 1.05 rad at its two inner joints in 3 frames (0.35 rad a frame, as a
+    # thumb flicking a phone open moves): the track keeps within 0.25 rad of it during the flick
+    # and within 0.2 rad a frame later (with a 0.12 rad temporal prior it lagged 0.37 and 0.25)
+    x = start_pose(hm)
+    tr = _start(hm, cap, x)
+    xs = [x.copy(), x.copy()]
+    for f in range(1, 6):
+        xt = x.copy()
+        xt[6 + 4] += 0.35 * min(f, 3)
+        xt[6 + 6] += 0.35 * min(f, 3)
+        dep, m = render(hm, cap, xt)
+        xe, _ = tr.step(predict(xs[-2:]), xs[-1], m, dep)
+        xs.append(xe)
+        err = np.abs(xe[6:][[4, 6]] - xt[6:][[4, 6]]).max()
+        assert err < (0.25 if f <= 3 else 0.2), (f, err)
+    assert _err_mm(hm, xe, xt) < 3.0
+
+
+def test_labels_are_a_soft_observation_next_to_the_depth_data(hm, cap):
+    # a labelled frame: labels with a labeller's 2 mm per coordinate, the track so far a little off
+    x = start_pose(hm)
+    x[6:] = np.clip(x[6:] + np.random.default_rng(3).uniform(0.1, 0.5, 20), hm.lo, hm.hi)
+    labels = hm.joints(x) + np.random.default_rng(4).normal(0, 0.002, (26, 3))
+    fit = hm.fit_joints(labels)
+    prior = x.copy()
+    prior[6:] = np.clip(x[6:] + 0.1, hm.lo, hm.hi)
+    tr = Tracker(hm, cap)
+    dep, m = render(hm, cap, x)
+    obs = tr.observe(m, dep, fit)
+    fused = tr.refine(fit, prior, obs, labels=labels)
+    ang = lambda y: float(np.abs(y[6:] - x[6:]).max())  # noqa: E731
+    # the fit alone carries the labeller's noise into the angles; with the depth data it carries less
+    assert _err_mm(hm, fused, x) < _err_mm(hm, fit, x)
+    assert ang(fused) < ang(fit)
+    # no depth points at all: the labels alone pull a pose 0.3 rad off onto them
+    empty = tr.observe(np.zeros_like(m), dep, fit)
+    assert empty.tree is None
+    off = x.copy()
+    off[6:] = np.clip(x[6:] - 0.3, hm.lo, hm.hi)
+    y = tr.refine(off, off, empty, labels=labels)
+    assert float(np.linalg.norm(hm.joints(y) - labels, axis=1).mean()) < 0.004

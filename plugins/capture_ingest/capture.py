@@ -184,6 +184,9 @@ def open_capture(path, *, check_frames: bool = True) -> Capture:
     pose = np.asarray(meta.get("camera_pose", np.eye(4)), dtype=np.float64)
     if pose.shape != (4, 4) or not np.all(np.isfinite(pose)):
         raise InputError("capture.json camera_pose is not a 4x4 matrix", root)
+    err = labels.get("labeller_error_m")
+    if err is not None and (isinstance(err, bool) or not isinstance(err, (int, float)) or not 0 < err < 0.05):
+        raise InputError(f"labels.json labeller_error_m must be a positive number of metres below 0.05 (got {err!r})", root)
     lf = labels.get("frames") or []
     if not lf:
         raise InputError("labels.json labels no frame: the tracker needs the hand labelled in the first frame", root)

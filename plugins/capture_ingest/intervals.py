@@ -7,7 +7,9 @@ ground truth (:func:`transition_intervals`):
   by PCA (:func:`pca`) to the leading components that explain ``VARIANCE`` of it (at most
   ``MAX_COMPONENTS``; the paper plots the first);
 * hand speed: the norm of the time derivative of that projection, Gaussian-smoothed
-  (:func:`hand_speed`);
+  (:func:`hand_speed`), less its resting level (the ``REST`` quantile over the capture: a tracked
+  hand jitters, a true one rests; without it the jitter stretched every tracked interval into the
+  slow tails of a movement and lifted near-threshold movements over ``RAPID``);
 * intervals of rapid change (:func:`rapid_intervals`): runs where the speed exceeds ``RAPID`` x
   its peak over the capture, each widened to where the speed falls below ``EDGE`` x that run's
   own peak (where the motion starts and ends, the key poses "surrounding" the rapid change), runs
@@ -15,9 +17,11 @@ ground truth (:func:`transition_intervals`):
   ``VALLEY`` x the lower of the peaks on either side (two movements one after the other: two
   presses, a reach and a grip; on tracked data the noise fills the short pause between them,
   which on clean data keeps them apart), no piece shorter than ``MIN_LEN``;
-* per object transition (midpoint ``m``): the intervals clipped to ``[m - WINDOW, m + WINDOW]``
-  and to the halfway points to the neighbouring transitions' midpoints (what is left of at least
-  ``MIN_LEN`` frames); start and end in seconds relative to ``m``; key poses: the interval's ends
+* per object transition (midpoint ``m``): the intervals whose fastest frame lies in
+  ``[m - WINDOW, m + WINDOW]`` and between the halfway points to the neighbouring transitions'
+  midpoints, clipped to that window (what is left of at least ``MIN_LEN`` frames; a movement that
+  only grazes the window belongs to another); start and end in seconds relative to ``m``; key
+  poses: the interval's ends
   and its fastest frame (offsets in frames within the interval);
 * the observed hand transition stored for replay (:func:`replay_windows`): the span of a
   transition's hand intervals, widened over a reach before it and a withdrawal after it (the
@@ -33,9 +37,11 @@ VARIANCE = 0.9       # PCA: components explaining this fraction of the finger-an
 MAX_COMPONENTS = 3
 SMOOTH = 1.5         # frames, Gaussian sigma before differentiation
 RAPID = 0.2          # a run of rapid change: speed above this fraction of the capture's peak speed
-EDGE = 0.1           # its ends: where the speed falls below this fraction of the run's own peak
+EDGE = 0.2           # its ends: where the speed falls below this fraction of the run's own peak (at 0.1 the ends
+                     # sat on the long, flat tails of a minimum-jerk movement, where noise moves them most)
 MIN_LEN = 3          # frames
 VALLEY = 0.5         # a run is split where its speed dips below this fraction of the lower neighbouring peak
+REST = 0.2           # the resting level subtracted from the speed: its REST quantile over the capture
 WINDOW = 1.5         # s: the hand intervals of a transition start / end at most this far from its midpoint
 REACH_SPEED = 0.03   # m/s: the wrist moving at least this fast in the object's frame ...
 REACH_DISTANCE = 0.03  # m: ... over at least this far is a reach (withdrawal) kept with the replay
@@ -73,9 +79,12 @@ def hand_speed(proj: np.ndarray, smooth: float = SMOOTH) -> np.ndarray:
 
 
 def rapid_intervals(proj: np.ndarray, *, rel: float = RAPID, edge: float = EDGE, smooth: float = SMOOTH,
-                    min_len: int = MIN_LEN, valley: float = VALLEY):
-    """([(start, end)] inclusive frame index runs of rapid change, speed (T,)); see the module doc."""
+                    min_len: int = MIN_LEN, valley: float = VALLEY, rest: float = REST):
+    """([(start, end)] inclusive frame index runs of rapid change, speed above the resting level
+    (T,)); see the module doc."""
     v = hand_speed(proj, smooth)
+    if len(v) and rest > 0:
+        v = np.maximum(v - np.percentile(v, 100 * rest), 0.0)
     if not len(v) or v.max() <= 1e-12:
         return [], v
     fast = v > rel * v.max()
@@ -134,6 +143,10 @@ def hand_intervals(proj: np.ndarray, midpoints: list[float], fps: float, *, wind
         lo, hi = _bounds(k, mids, fps, T, window)
         sel = []
         for a, b in runs:
+            # a run belongs to the transition when its fastest frame lies in the window; then it is
+            # clipped to the window (a run that only grazes the window is another movement's)
+            if not lo <= a + int(np.argmax(speed[a:b + 1])) <= hi:
+                continue
             a2, b2 = max(a, int(np.ceil(lo))), min(b, int(np.floor(hi)))
             if b2 - a2 + 1 < MIN_LEN:
                 continue

@@ -9,7 +9,8 @@
   signal (``ruptures`` PELT), segments clustered into recurring states (nearest declared state of
   the segment's median articulation value), transitions between consecutive different states
   (stable runs of at least ``MIN_STATE`` frames of the median-filtered signal) with their midpoint
-  (frame where the signal crosses half-way) and duration (10 %..90 %).
+  (frame where the unfiltered signal crosses half-way, confirmed by the next frames:
+  :func:`_half_way`) and duration (10 %..90 %).
 * :func:`motion_segment` -- a rigid object's "still" / "moving" from its poses, each transition
   placed at the knee of a minimum-jerk fit to the displacement from rest (:func:`onset`).
 """
@@ -89,6 +90,7 @@ def segment(signal: np.ndarray, state_values: dict, D: np.ndarray, frames: np.nd
     # the signal median-filtered first (a 5-frame median keeps a monotone transition unchanged and
     # removes single-frame registration failures)
     from scipy.ndimage import median_filter
+    raw = np.asarray(signal, np.float64)
     signal = median_filter(np.asarray(signal, np.float64), size=5, mode="nearest") if T >= 5 else np.asarray(signal, float)
     near = np.argmin(np.abs(signal[:, None] - vals[None]), axis=1)
     close = np.abs(signal - vals[near]) <= 0.25 * span
@@ -124,13 +126,7 @@ def segment(signal: np.ndarray, state_values: dict, D: np.ndarray, frames: np.nd
         va, vb = vals[a[0]], vals[b[0]]
         lo_t, hi_t = a[2], b[1]
         s = (signal[lo_t:hi_t + 1] - va) / (vb - va)
-        half = np.flatnonzero(s >= 0.5)
-        k = int(half[0]) if len(half) else (hi_t - lo_t) // 2
-        if k > 0:
-            s0, s1 = s[k - 1], s[k]
-            mid = lo_t + k - 1 + (0.5 - s0) / max(s1 - s0, 1e-9)
-        else:
-            mid = float(lo_t)
+        mid = _half_way(lo_t, (raw[lo_t:hi_t + 1] - va) / (vb - va))
         st10 = np.flatnonzero(s >= 0.1)
         st90 = np.flatnonzero(s >= 0.9)
         t0 = lo_t + (int(st10[0]) if len(st10) else 0)
@@ -266,6 +262,21 @@ def _runs(x) -> list[tuple[int, int, int]]:
     starts = np.r_[0, b]
     ends = np.r_[b, len(x)]
     return [(int(a), int(e), int(x[a])) for a, e in zip(starts, ends)]
+
+
+def _half_way(lo: int, s: np.ndarray) -> float:
+    """Row (``lo`` + fraction) where the normalised signal ``s`` (0 at the state left, 1 at the one
+    reached) first crosses 0.5, on the unfiltered signal, at the first frame over half-way that at
+    least two of it and the next two frames confirm (a single-frame registration failure inside the
+    transition neither moves the crossing, as the median filter's window would by a frame, nor
+    makes one)."""
+    up = s >= 0.5
+    ok = [k for k in np.flatnonzero(up) if up[k:k + 3].sum() >= min(2, len(s) - k)]
+    k = int(ok[0]) if ok else (len(s) - 1) // 2
+    if k == 0:
+        return float(lo)
+    s0, s1 = s[k - 1], s[k]
+    return lo + k - 1 + float(np.clip((0.5 - s0) / max(s1 - s0, 1e-9), 0.0, 1.0))
 
 
 def ranges(signal: np.ndarray, labels: np.ndarray, names: list[str]) -> dict:

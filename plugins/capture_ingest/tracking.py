@@ -22,10 +22,13 @@ Per frame:
    the hand (a fast move, a lost track), a second hypothesis (the last pose shifted with the
    centroid) is tracked too and kept if it explains the depth data better (:meth:`Tracker.fit_score`).
 
-Initialised from the first labelled frame (fit of the model to the labelled joints); the labelled
-key frames are hard observations at their own frames, and between them their interpolation is the
-weak prior of the finger angles (hidden fingers drift towards the labels; the semi-automatic part
-of the paper).
+Initialised from the first labelled frame (fit of the model to the labelled joints); at every
+labelled key frame the labels are a soft observation of each joint (the labeller's error, 2 mm by
+default) next to the depth data and the temporal prior (:meth:`Tracker.refine` with ``labels``), and
+between key frames the interpolation of their fits is the weak prior of the finger angles (hidden
+fingers drift towards the labels; the semi-automatic part of the paper). Taken as hard
+observations, a labeller's 2 mm per joint came out as 10-24 degrees on a phalanx, and the track
+jumped there by that much.
 """
 from __future__ import annotations
 
@@ -91,7 +94,10 @@ class Tracker:
         self.seg_pts = [np.flatnonzero(model.pt_seg == s) for s in range(len(SEGMENTS))]
         self.seg_dofs = {si: list(model.joint_dofs[carry[si]]) for si in range(1, len(SEGMENTS))}
         self.stats = {"bp_changed": 0, "frames": 0, "reacquired": 0}
-        self.prior_t, self.prior_r, self.prior_a = 0.01, 0.1, 0.12
+        # temporal prior per frame (m, rad, rad): a finger flexes by up to 0.4 rad (24 degrees) in one
+        # frame at 30 frames/s (a thumb flicking a display open); at 0.12 rad the tracked thumb
+        # lagged such a flick by 5 frames, which merged two movements into one
+        self.prior_t, self.prior_r, self.prior_a = 0.01, 0.1, 0.25
         self.w_d2m, self.w_m2d = 1.0, 0.0
         self.outlier, self.huber = 0.012, 0.004
         self.wrist_cut = -0.012
@@ -287,10 +293,14 @@ class Tracker:
         return x
 
     # -- refinement ----------------------------------------------------------------------------
-    def refine(self, x0: np.ndarray, x_prior: np.ndarray, obs: Observation) -> np.ndarray:
+    def refine(self, x0: np.ndarray, x_prior: np.ndarray, obs: Observation, labels: np.ndarray | None = None,
+               label_sigma: float = 0.002) -> np.ndarray:
+        """Levenberg-Marquardt from ``x0``: the depth data, the temporal prior towards ``x_prior``,
+        the weak key-pose anchor and, at a labelled frame, the labelled joint positions ``labels``
+        (26, 3) world, each coordinate with the labeller's error ``label_sigma`` (m)."""
         m = self.m
         x = x0.copy()
-        if obs.tree is None:
+        if obs.tree is None and labels is None:
             return x
         lam = 1e-3
         sd, sm = 0.003, 0.004
@@ -301,21 +311,34 @@ class Tracker:
             rows, res = [], []
             # observed points -> model surface
             p = obs.points
-            d, q, k, joint = m.distances(W, p)
-            keep = np.abs(d) < self.outlier
-            if keep.sum() > 10:
-                p_, q_, d_, j_ = p[keep], q[keep], d[keep], joint[keep]
-                n = p_ - q_
-                n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
-                J = np.zeros((len(p_), 26))
-                J[:, :3] = -n
-                J[:, 3:6] = -np.cross(q_ - w, n)
-                J[:, 6:] = -_dof_moments(fk, q_, n) * self.affects[j_]
-                hub = np.minimum(1.0, self.huber / np.maximum(np.abs(d_), 1e-9)) ** 0.5   # Huber weights
-                wgt = self.w_d2m * hub / sd / np.sqrt(len(p_)) * np.sqrt(150)
-                rows.append(J * wgt[:, None]), res.append(d_ * wgt)
+            if obs.tree is not None:
+                d, q, k, joint = m.distances(W, p)
+                keep = np.abs(d) < self.outlier
+                if keep.sum() > 10:
+                    p_, q_, d_, j_ = p[keep], q[keep], d[keep], joint[keep]
+                    n = p_ - q_
+                    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-9)
+                    J = np.zeros((len(p_), 26))
+                    J[:, :3] = -n
+                    J[:, 3:6] = -np.cross(q_ - w, n)
+                    J[:, 6:] = -_dof_moments(fk, q_, n) * self.affects[j_]
+                    hub = np.minimum(1.0, self.huber / np.maximum(np.abs(d_), 1e-9)) ** 0.5   # Huber weights
+                    wgt = self.w_d2m * hub / sd / np.sqrt(len(p_)) * np.sqrt(150)
+                    rows.append(J * wgt[:, None]), res.append(d_ * wgt)
+            # labelled joints: a soft observation of every joint (the labeller's error), so a label
+            # corrects the track where the data allows and the data corrects the label's noise
+            if labels is not None:
+                q = W[:, :3, 3]
+                E = np.tile(np.eye(3), (26, 1))                      # (78, 3): x, y, z of every joint
+                qj = np.repeat(q, 3, axis=0)
+                jj = np.repeat(np.arange(26), 3)
+                J = np.zeros((78, 26))
+                J[:, :3] = E
+                J[:, 3:6] = np.cross(qj - w, E)
+                J[:, 6:] = _dof_moments(fk, qj, E) * self.affects[jj]
+                rows.append(J / label_sigma), res.append((q - labels).ravel() / label_sigma)
             # visible unoccluded model samples -> observed points (off by default: w_m2d = 0)
-            if self.w_m2d > 0:
+            if self.w_m2d > 0 and obs.tree is not None:
                 mp, mn, seg = m.surface_points(W)
                 vis = np.einsum("pi,pi->p", mn, mp - self.cam) < 0
                 viol, occ = self._free_space(mp, obs.depth)

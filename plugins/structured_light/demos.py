@@ -109,6 +109,10 @@ class Demo:
     object_id = ""
     name = ""
     description = ""
+    #: where the sensor stands for this demonstration (SensorParams fields, e.g. camera_position):
+    #: the recording set-up, chosen so that the fingers doing the work are in view; ``--sensor``
+    #: overrides it
+    sensor_view: dict = {}
 
     def __init__(self, seed: int = 0, fps: float = FPS):
         self.seed = int(seed)
@@ -585,6 +589,10 @@ class ZoomOutIn(Demo):
     description = ("the camera stands on the table; the index finger presses the button, the lens "
                    "emerges with a delay, the finger lifts before the lens is out; later the same "
                    "retracts it")
+    # from the index finger's side: from the default front view the pressing finger lies behind
+    # the back of the hand and the other fingers (13-106 mm of skin in front of its joints in
+    # every frame of the press), so its movement is not in the depth data at all
+    sensor_view = {"camera_position": (-0.45, 0.40, 0.35)}
 
     def _build(self):
         r = self.rng

@@ -128,9 +128,9 @@ def record(object_id: str, demo: str, out_dir, *, seed: int = 0, noise: str = "d
         raise UsageError(f"unknown demo {demo!r} for {object_id} (choose: {', '.join(demos_mod.DEMOS[object_id])})")
     if frames is not None and frames < 1:
         raise UsageError("--frames must be at least 1")
-    params = sensor_params(noise, **(sensor or {}))
-    check_output_dir(out, force)
     d = demos_mod.get_demo(object_id, demo, seed)
+    params = sensor_params(noise, **{**d.sensor_view, **(sensor or {})})
+    check_output_dir(out, force)
     n = d.n_frames if frames is None else min(int(frames), d.n_frames) if object_id != "pestle" else int(frames)
     parent = out.parent if str(out.parent) else Path(".")
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=parent))

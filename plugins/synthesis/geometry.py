@@ -883,14 +883,17 @@ def finger_chain_of(f: str) -> list[str]:
 # ---------------------------------------------------------------------------------------------
 def through_thin_part(rig: HandRig, pose, ref, sdf, part_tf, surface: HandSurface, tolerance: float) -> bool:
     """Whether the hand's points inside the object disagree on the way out (the mean of their
-    distance gradients is short): the hand lies across a thin part, where a local solve would
-    pick a face by float noise. Inside a thick or convex part they agree."""
+    distance gradients, each weighted by how deep it lies, is short): the hand lies across a thin
+    part, where a local solve would pick a face by float noise. Inside a thick or convex part they
+    agree. (Weighted by depth the measure is continuous in the pose; unweighted, points of unit
+    gradients took a few exact values, and 6 against 2 is 0.5, the threshold itself: float noise
+    then decided, and the phone from USD in centimetres got another hand than from glTF.)"""
     P = surface.points(joint_world(rig, np.asarray(pose)[None], ref))[0]
     d, g = sdf.sd_grad(P, part_tf, margin=0.01)
-    inside = d - surface.radius < -tolerance
-    if not inside.any():
+    w = np.maximum(-(d - surface.radius + tolerance), 0.0)
+    if not w.any():
         return False
-    return float(np.linalg.norm(g[inside].mean(axis=0))) < 0.5
+    return float(np.linalg.norm((w[:, None] * g).sum(axis=0)) / w.sum()) < 0.5
 
 
 def clear_interval(rig: HandRig, poses, ref, sdf, part_tf, lo: int, hi: int, *, penetration=None,

@@ -98,7 +98,20 @@ def clear_free_intervals(state: SynthState, poses, covered, keys) -> np.ndarray:
     if state.options.get("_sdf") is None or state.space != "rig":
         return poses
     T = len(state.times)
-    kf = sorted({state.track.frame_at(k.time) for k in keys})
+    times = state.times
+    kf = set()
+    for k in keys:
+        f = state.track.frame_at(k.time)
+        if not covered[f] and k.kind != "contact":
+            # an observed transition's end key between two frames, rounded onto the first frame
+            # the replay does not cover: the free interval starts at the replay's last frame, so
+            # that first free frame is cleared too (it held the replay's end, unblended, in the object)
+            for g in (f - 1, f + 1):
+                if 0 <= g < T and covered[g] and (times[g] - k.time) * (times[f] - k.time) <= 0:
+                    f = g
+                    break
+        kf.add(f)
+    kf = sorted(kf)
     bounds = [(0, kf[0], True, False)] + [(a, b, False, False) for a, b in zip(kf[:-1], kf[1:])] \
         + [(kf[-1], T - 1, False, True)]
     bounds = [(a, b, o0, o1) for a, b, o0, o1 in bounds

@@ -34,7 +34,7 @@ def render_fps(object_id, demo, n=30):
     idx = np.linspace(0, d.n_frames - 1, min(n, d.n_frames)).round().astype(int)
     frames = [d.frame(int(i)) for i in idx]
     builder = SceneBuilder(d)
-    sensor = StructuredLightSensor(sensor_params("default"))
+    sensor = StructuredLightSensor(sensor_params("default", **d.sensor_view))   # as recorded
     scenes = [builder.meshes(f)[0] for f in frames]
     sensor.render(scenes[0], np.random.default_rng(0))
     t = time.perf_counter()

@@ -103,7 +103,8 @@ def build_parser() -> argparse.ArgumentParser:
     sm.add_argument("--frames", type=int, default=None, help="record only the first N frames")
     sm.add_argument("--force", action="store_true", help="replace a non-empty output directory")
     sm.add_argument("--sensor", action="append", default=[], metavar="KEY=VALUE",
-                    help="override a sensor parameter (repeatable), e.g. baseline=0.08")
+                    help="override a sensor parameter (repeatable), e.g. baseline=0.08 or "
+                         "camera_position=-0.45,0.40,0.35 (default: the demonstration's own view)")
     sm.add_argument("--preview", help="also write a capture contact sheet PNG")
 
     # --- train / evaluate-training (issue 4) ---

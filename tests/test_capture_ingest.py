@@ -77,7 +77,7 @@ def test_the_pressing_finger_is_in_the_camera_capture_s_view(camera_capture):
         for (u, v, z) in uvz:
             win = d[int(v) - 2:int(v) + 3, int(u) - 2:int(u) + 3]
             win = win[win > 0]
-            seen.append(len(win) > 0 and z - np.median(win) < 0.02)
+            seen.append(len(win) > 0 and 0.0 <= z - np.median(win) < 0.02)
     assert np.mean(seen) > 0.9
 
 
@@ -303,6 +303,16 @@ def _err(capsys, argv) -> str:
 def test_no_labels(small, tmp_path, capsys):
     (small / "labels.json").unlink()
     assert "labels.json" in _err(capsys, ["train", str(small), "-o", str(tmp_path / "x.hopkg")])
+    assert not (tmp_path / "x.hopkg").exists()
+
+
+@pytest.mark.parametrize("err", [-0.002, 0, 0.5, True, "2mm"])
+def test_an_impossible_labeller_error_is_refused(small, tmp_path, capsys, err):
+    labels = json.loads((small / "labels.json").read_text())
+    labels["labeller_error_m"] = err
+    (small / "labels.json").write_text(json.dumps(labels))
+    msg = _err(capsys, ["train", str(small), "-o", str(tmp_path / "x.hopkg")])
+    assert "labeller_error_m" in msg and "labels.json" in msg
     assert not (tmp_path / "x.hopkg").exists()
 
 

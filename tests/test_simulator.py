@@ -260,9 +260,15 @@ def test_a_demonstration_is_recorded_from_its_own_sensor_view(tmp_path):
     assert tuple(meta["sensor"]["params"]["camera_position"]) == ZoomOutIn.sensor_view["camera_position"]
     assert np.allclose(np.array(meta["camera_pose"])[:3, 3], ZoomOutIn.sensor_view["camera_position"])
     assert main(["-q", "simulate", "camera", "zoom-out-in", "-o", str(b), "--frames", "1",
-                 "--sensor", "camera_position=0,0.42,0.62"]) == 0
+                 "--sensor", "camera_position=0.1,0.45,0.6"]) == 0
     meta = json.loads((b / "capture.json").read_text())
-    assert meta["sensor"]["params"]["camera_position"] == [0.0, 0.42, 0.62]
+    assert meta["sensor"]["params"]["camera_position"] == [0.1, 0.45, 0.6]
+    # overriding another parameter keeps the demonstration's view
+    b2 = tmp_path / "b2"
+    assert main(["-q", "simulate", "camera", "zoom-out-in", "-o", str(b2), "--frames", "1",
+                 "--sensor", "camera_target=0,0.12,0"]) == 0
+    p = json.loads((b2 / "capture.json").read_text())["sensor"]["params"]
+    assert tuple(p["camera_position"]) == ZoomOutIn.sensor_view["camera_position"] and p["camera_target"] == [0, 0.12, 0]
     # the other demonstrations keep the default view
     from hoconv_plugins.structured_light.sensor import SensorParams
     c = tmp_path / "c"
@@ -273,6 +279,8 @@ def test_a_demonstration_is_recorded_from_its_own_sensor_view(tmp_path):
 
 def test_a_sensor_vector_that_is_not_numbers_is_refused(tmp_path, capsys):
     out = tmp_path / "cap"
-    assert main(["simulate", "cup", "grasp-lift-release", "-o", str(out), "--sensor", "camera_position=0,a,1"]) == 2
-    assert "camera_position" in capsys.readouterr().err
-    assert not out.exists()
+    for bad in ("camera_position=0,a,1", "camera_position=1,2"):
+        assert main(["simulate", "cup", "grasp-lift-release", "-o", str(out), "--sensor", bad]) == 2
+        err = capsys.readouterr().err
+        assert "camera_position" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
+        assert not out.exists()

@@ -267,9 +267,10 @@ def _runs(x) -> list[tuple[int, int, int]]:
 def _half_way(lo: int, s: np.ndarray) -> float:
     """Row (``lo`` + fraction) where the normalised signal ``s`` (0 at the state left, 1 at the one
     reached) first crosses 0.5, on the unfiltered signal, at the first frame over half-way that at
-    least two of it and the next two frames confirm (a single-frame registration failure inside the
-    transition neither moves the crossing, as the median filter's window would by a frame, nor
-    makes one)."""
+    least two of it and the next two frames confirm. A single-frame registration failure after the
+    crossing does not move it (the 5-frame median's crossing moved by a frame), nor does one at
+    least three frames before it; one within two frames before it, or on it, still moves it by up
+    to a frame or two (no rule on three frames can tell that glitch from the crossing)."""
     up = s >= 0.5
     ok = [k for k in np.flatnonzero(up) if up[k:k + 3].sum() >= min(2, len(s) - k)]
     k = int(ok[0]) if ok else (len(s) - 1) // 2

@@ -86,6 +86,11 @@ class SensorParams:
     def validate(self) -> "SensorParams":
         def bad(name, why):
             raise UsageError(f"impossible sensor parameter {name}={getattr(self, name)!r}: {why}")
+        for n in ("camera_position", "camera_target", "lamp_offset"):
+            v = getattr(self, n)
+            if not isinstance(v, (tuple, list)) or len(v) != 3 or not all(
+                    isinstance(c, (int, float)) and not isinstance(c, bool) and np.isfinite(c) for c in v):
+                bad(n, "must be three numbers x,y,z (metres, world)")
         for n in ("width", "height", "subpixel"):
             if int(getattr(self, n)) != getattr(self, n) or getattr(self, n) < 1:
                 bad(n, "must be a positive integer")

@@ -102,12 +102,13 @@ def clear_free_intervals(state: SynthState, poses, covered, keys) -> np.ndarray:
     kf = set()
     for k in keys:
         f = state.track.frame_at(k.time)
-        if not covered[f] and k.kind != "contact":
-            # an observed transition's end key between two frames, rounded onto the first frame
-            # the replay does not cover: the free interval starts at the replay's last frame, so
-            # that first free frame is cleared too (it held the replay's end, unblended, in the object)
+        if not covered[f] and k.kind in ("transition_start", "transition_end"):
+            # an observed transition's start / end key between two frames, rounded onto the first
+            # frame the replay does not cover: the free interval starts (ends) at the replay's last
+            # (first) frame, so that free frame is cleared too (it held the replay's end, unblended,
+            # in the object); a key on a frame stays where it is
             for g in (f - 1, f + 1):
-                if 0 <= g < T and covered[g] and (times[g] - k.time) * (times[f] - k.time) <= 0:
+                if 0 <= g < T and covered[g] and (times[g] - k.time) * (times[f] - k.time) < 0:
                     f = g
                     break
         kf.add(f)

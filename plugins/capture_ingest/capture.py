@@ -27,6 +27,8 @@ from PIL import Image
 
 from hoconv.errors import InputError
 
+LABEL_SIGMA = 0.002   # m per coordinate: a labeller's error when labels.json gives no 'labeller_error_m'
+
 
 class CaptureWarning(UserWarning):
     """An isolated bad frame was skipped."""
@@ -69,6 +71,12 @@ class Capture:
     @property
     def hand_model(self) -> dict | None:
         return self.meta.get("hand_model")
+
+    @property
+    def label_sigma(self) -> float:
+        """The labeller's error per coordinate (m): labels.json ``labeller_error_m`` (checked by
+        :func:`open_capture`), else :data:`LABEL_SIGMA`."""
+        return float(self.labels.get("labeller_error_m") or LABEL_SIGMA)
 
     def color(self, i: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB."""

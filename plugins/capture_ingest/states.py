@@ -91,7 +91,7 @@ def segment(signal: np.ndarray, state_values: dict, D: np.ndarray, frames: np.nd
     # removes single-frame registration failures)
     from scipy.ndimage import median_filter
     raw = np.asarray(signal, np.float64)
-    signal = median_filter(np.asarray(signal, np.float64), size=5, mode="nearest") if T >= 5 else np.asarray(signal, float)
+    signal = median_filter(raw, size=5, mode="nearest") if T >= 5 else raw
     near = np.argmin(np.abs(signal[:, None] - vals[None]), axis=1)
     close = np.abs(signal - vals[near]) <= 0.25 * span
     labels = np.where(close, near, -1)

@@ -40,6 +40,7 @@ from scipy.spatial.transform import Rotation
 
 from hoconv.hand import JOINT_INDEX, JOINTS, PARENTS
 
+from .capture import LABEL_SIGMA
 from .handmodel import SEG_PARENT, SEGMENTS, HandModel
 
 WRIST = JOINT_INDEX["wrist"]
@@ -294,7 +295,7 @@ class Tracker:
 
     # -- refinement ----------------------------------------------------------------------------
     def refine(self, x0: np.ndarray, x_prior: np.ndarray, obs: Observation, labels: np.ndarray | None = None,
-               label_sigma: float = 0.002) -> np.ndarray:
+               label_sigma: float = LABEL_SIGMA) -> np.ndarray:
         """Levenberg-Marquardt from ``x0``: the depth data, the temporal prior towards ``x_prior``,
         the weak key-pose anchor and, at a labelled frame, the labelled joint positions ``labels``
         (26, 3) world, each coordinate with the labeller's error ``label_sigma`` (m)."""

@@ -33,7 +33,6 @@ from .handmodel import HandModel
 from .tracking import Tracker, predict
 
 ROUND = 7
-LABEL_SIGMA = 0.002   # m per coordinate: a labeller's error when labels.json does not give 'labeller_error_m'
 
 
 class _Timer:
@@ -496,7 +495,6 @@ def _track_hands(cap, sk, tracker, hm, frames, x0, rgb0, dep0, label_at, key_x, 
     stage times."""
     xs = []
     t_read = t_track = 0.0
-    label_sigma = float(cap.labels.get("labeller_error_m") or LABEL_SIGMA)
     for k, i in enumerate(frames):
         a = time.perf_counter()
         rgb, dep = (rgb0, dep0) if k == 0 else (cap.color(i), cap.depth(i))
@@ -504,6 +502,9 @@ def _track_hands(cap, sk, tracker, hm, frames, x0, rgb0, dep0, label_at, key_x, 
         mask = sk.segment(rgb, dep, roi)
         t_read += time.perf_counter() - a
         a = time.perf_counter()
+        if xs:   # the track's prediction and the key poses' prior at this frame
+            xp = predict(xs[-2:])
+            tracker.at_frame(i)
         if i in label_at:
             x = key_x[i].copy()
             obs = tracker.observe(mask, dep, x)
@@ -512,12 +513,8 @@ def _track_hands(cap, sk, tracker, hm, frames, x0, rgb0, dep0, label_at, key_x, 
                 # and the track so far (a labeller's few millimetres are tens of degrees on a
                 # phalanx: taken alone they would snap the fingers to their noise), from the fit to
                 # the labels; the first frame is the fit itself (the tracker's initialisation)
-                xp = predict(xs[-2:]) if len(xs) >= 2 else xs[-1]
-                tracker.at_frame(i)
-                x = tracker.refine(x, xp, obs, labels=label_at[i]["joints_world"], label_sigma=label_sigma)
+                x = tracker.refine(x, xp, obs, labels=label_at[i]["joints_world"], label_sigma=cap.label_sigma)
         else:
-            xp = predict(xs[-2:]) if len(xs) >= 2 else xs[-1]
-            tracker.at_frame(i)
             x, obs = tracker.step(xp, xs[-1], mask, dep)
         xs.append(x)
         t_track += time.perf_counter() - a
